@@ -1,0 +1,40 @@
+// sdfmesh prelude: the types every kernel is written in.
+//
+// Every SDF function works on LANES points at once, as three vectors (x, y, z).
+// PoCL turns these element-wise vector operations into SIMD code; one point per
+// work-item runs about 20-40x slower on the CPU.  The same source compiles for
+// float or double precision (SDF_DOUBLE), so `--precision double` needs no
+// second copy of any node.
+
+#define LANES 16
+
+#if SDF_DOUBLE
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef double real;
+typedef double16 vreal;
+typedef long16 vmask;           // what a double16 comparison returns
+#define convert_vreal convert_double16
+#define vload_real vload16
+#define vstore_real vstore16
+#else
+typedef float real;
+typedef float16 vreal;
+typedef int16 vmask;            // what a float16 comparison returns
+#define convert_vreal convert_float16
+#define vload_real vload16
+#define vstore_real vstore16
+#endif
+
+// Lane offsets 0..15, used to give each lane of a work-item its own sample.
+#define LANE_INDEX ((int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
+
+// where(mask, a, b): a where mask is set, else b (OpenCL's select has the
+// opposite argument order, which reads badly in node code).
+#define where(mask, a, b) select((b), (a), (mask))
+
+inline vreal vlength3(vreal x, vreal y, vreal z) { return sqrt(x * x + y * y + z * z); }
+inline vreal vlength2(vreal x, vreal y) { return sqrt(x * x + y * y); }
+
+// GLSL-style mod (floors).  OpenCL's fmod truncates toward zero, which is wrong
+// for negative coordinates and slow.
+inline vreal vmod(vreal x, real y) { return x - y * floor(x / y); }

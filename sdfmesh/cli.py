@@ -1,0 +1,164 @@
+"""`sdfmesh mesh | info | devices`.
+
+Exit codes: 0 done; 1 the mesh failed validation and was not written;
+2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
+3 OpenCL is missing or a program failed to build; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from . import __version__
+from .errors import SdfmeshError, UsageError
+
+EXIT_INTERRUPTED = 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sdfmesh", description="Signed-distance fractals to closed meshes.")
+    p.add_argument("--version", action="version", version=f"sdfmesh {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    m = sub.add_parser("mesh", help="mesh a scene into a checked, closed mesh file")
+    m.add_argument("scene", help="scene file (.toml)")
+    m.add_argument("-o", "--output", required=True,
+                   help="mesh file; the suffix picks the format: .stl .glb .gltf .obj .ply .3mf")
+    m.add_argument("--resolution", type=int, help="cells along the longest edge of the padded bounds")
+    m.add_argument("--report", help="write a JSON report of the mesh here")
+    m.add_argument("--precision", choices=("float", "double"), help="precision of the SDF kernels")
+    m.add_argument("--max-memory", help="memory budget, e.g. 1.5G (default: 70%% of what is free)")
+    m.add_argument("--force", action="store_true", help="write the mesh even if it fails validation")
+    _common(m)
+
+    i = sub.add_parser("info", help="show a scene's tree, bounds, Lipschitz bound and device")
+    i.add_argument("scene")
+    i.add_argument("--source", action="store_true", help="print the generated OpenCL source")
+    _common(i)
+
+    sub.add_parser("devices", help="list the OpenCL devices sdfmesh can use")
+    return p
+
+
+def _common(p):
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scene value, e.g. --set sdf.level=2 (repeatable)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices}[args.command](args)
+    except SdfmeshError as e:
+        print(f"sdfmesh: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("sdfmesh: interrupted; no output was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def cmd_mesh(args) -> int:
+    from .errors import ValidationError
+    from .export import atomic_write, check_output_path
+    from .meshing import format_bytes, parse_bytes
+    from .pipeline import mesh_scene
+    from .progress import Progress
+    from .scene import load_scene
+
+    if args.resolution is not None and args.resolution < 8:
+        raise UsageError(f"--resolution must be >= 8, got {args.resolution}")
+    budget = parse_bytes(args.max_memory) if args.max_memory else None
+    scene = load_scene(args.scene, args.set)
+    out = check_output_path(args.output)  # refuse a bad path before the work, not after
+    if args.report:
+        check_output_path(args.report, formats={".json": "json"})
+    progress = Progress(enabled=False if args.quiet else None)
+    result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
+                        max_memory=budget, progress=progress)
+    check = result.check
+    failed = None
+    try:
+        result.write(out, force=args.force)
+    except ValidationError as e:
+        failed = e
+    result.report["written"] = failed is None
+    if args.report:
+        payload = json.dumps(result.report, indent=2).encode()
+        atomic_write(args.report, lambda f: f.write(payload))
+    if failed:
+        raise failed
+    if not args.quiet:
+        r = result.report
+        state = "closed manifold" if check.manifold else "NOT a closed manifold: " + "; ".join(check.problems)
+        print(f"wrote {out}: {check.triangles:,} triangles, {state}, genus {check.genus}, "
+              f"{check.components} component(s), volume {check.volume:.6g}, "
+              f"{r['timings']['total']:.2f} s, peak memory {format_bytes(r['peak_memory_bytes'])}"
+              + (f"; report {args.report}" if args.report else ""))
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .codegen import generate
+    from .meshing import estimate_peak_bytes, format_bytes
+    from .pipeline import plan, scene_bounds
+    from .runtime import choose_device, list_devices
+    from .scene import load_scene
+
+    scene = load_scene(args.scene, args.set)
+    if args.source:
+        print(generate(scene.root).source)
+        return 0
+    root = scene.root
+    print(f"scene     {scene.source}")
+    print("tree")
+    _print_tree(root, "  ")
+    lo, hi = scene_bounds(scene)
+    print(f"bounds    [{_vec(lo)}] .. [{_vec(hi)}]")
+    print(f"lipschitz {root.lipschitz():.6g} ({'exact distance' if root.is_exact() else 'a bound'})")
+    gen = generate(root)
+    print(f"kernel    {len(gen.params)} params, node files: {', '.join(gen.files) or 'none'}")
+    try:
+        grid = plan(scene)
+        itemsize = 8 if scene.mesh.precision == "double" else 4
+        print(f"grid      resolution {scene.mesh.resolution}: {grid.shape[0]}x{grid.shape[1]}x"
+              f"{grid.shape[2]} samples, voxel {grid.h:.6g}, about "
+              f"{format_bytes(estimate_peak_bytes(grid, itemsize))} to mesh")
+    except SdfmeshError as e:
+        print(f"grid      {e}")
+    try:
+        print(f"device    {choose_device(list_devices()).label}")
+    except SdfmeshError as e:
+        print(f"device    none: {e}")
+    return 0
+
+
+def _vec(v) -> str:
+    return ", ".join(f"{x:.6g}" for x in v)
+
+
+def _print_tree(node, indent):
+    values = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in node.values.items())
+    print(f"{indent}{node.type_name}({values})  L={node.lipschitz():.4g}")
+    for c in node.children:
+        _print_tree(c, indent + "  ")
+
+
+def cmd_devices(args) -> int:
+    from .runtime import choose_device, list_devices
+
+    devices = list_devices()
+    chosen = choose_device(devices)
+    for d in devices:
+        mark = "*" if d == chosen else " "
+        print(f"{mark} {d.platform_index}:{d.device_index}  {d.kind:<4} {d.name}  "
+              f"[{d.platform}, {d.version}]  {d.compute_units} units, "
+              f"{d.global_memory / 2 ** 30:.1f} GiB, double: {'yes' if d.double else 'no'}")
+    print("* = used; choose another with SDFMESH_DEVICE=PLATFORM:DEVICE or a part of its name")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""Grid planning and marching cubes.
+
+The grid covers the scene's bounds plus PAD_CELLS cells on every side, so the
+outermost samples are outside the surface and the mesh closes.  It is shifted by
+a fraction of a cell (GRID_OFFSET) so that samples do not fall on the planes that
+fractals are built on (thirds for Menger, halves for Sierpinski); samples that
+still land within TIE_FRACTION of a cell of the surface are pushed to +TIE (the
+tie rule in kernels/sample.cl).  Together they keep vertices off grid nodes, so
+marching cubes makes no zero-area triangles and no accidental pinches.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import NothingToMesh, UsageError
+from .sampling import Grid
+
+PAD_CELLS = 2
+GRID_OFFSET = 0.0517  # of a cell; irrational-looking on purpose, not 1/3^k or 1/2^k
+TIE_FRACTION = 1e-3  # of a cell
+MIN_RESOLUTION = 8
+
+
+def plan_grid(lo, hi, resolution: int, offset: float = GRID_OFFSET) -> Grid:
+    """A grid with `resolution` cells along the longest edge of the padded bounds."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise UsageError("the scene is unbounded (a plane, or a difference from one); intersect it "
+                         "with a box or give [mesh] bounds = [[x0, y0, z0], [x1, y1, z1]]")
+    if np.any(hi <= lo):
+        raise NothingToMesh("the scene's bounds are empty: nothing to mesh")
+    if resolution < MIN_RESOLUTION:
+        raise UsageError(f"resolution must be >= {MIN_RESOLUTION}, got {resolution}")
+    extent = hi - lo
+    h = float(extent.max()) / (resolution - 2 * PAD_CELLS)
+    cells = np.ceil(extent / h - 1e-9).astype(int) + 2 * PAD_CELLS
+    centre = (lo + hi) / 2
+    origin = centre - cells * h / 2 + offset * h
+    return Grid(origin=origin, h=h, shape=tuple(int(c) + 1 for c in cells))
+
+
+def check_outer_layer(values: np.ndarray, grid: Grid):
+    """The surface must not reach the grid's edge, or the mesh would be open."""
+    faces = (values[0], values[-1], values[:, 0], values[:, -1], values[:, :, 0], values[:, :, -1])
+    if all(float(f.min()) > 0 for f in faces):
+        return
+    if float(values.max()) <= 0:
+        raise NothingToMesh("every sample is inside the solid: the surface is outside the bounds, "
+                            "so there is nothing to mesh in these bounds")
+    raise NothingToMesh(
+        "the surface reaches the edge of the grid, so the mesh would be open; the scene's bounds "
+        "are too small for it (give larger [mesh] bounds)")
+
+
+def marching_cubes(values: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of the zero level set, faces outward (SDF negative inside)."""
+    from skimage import measure
+
+    if not (float(values.min()) < 0 < float(values.max())):
+        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
+    # With "ij" sample order and the default gradient_direction="descent",
+    # scikit-image orients faces outward for negative-inside fields
+    # (tests/test_meshing.py pins this).
+    verts, faces, _normals, _values = measure.marching_cubes(
+        values, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=False)
+    verts = verts.astype(np.float64) + grid.origin
+    return drop_unused_vertices(verts, faces.astype(np.int64))
+
+
+def drop_unused_vertices(verts: np.ndarray, faces: np.ndarray):
+    used = np.zeros(len(verts), dtype=bool)
+    used[faces.ravel()] = True
+    if used.all():
+        return verts, faces
+    remap = np.cumsum(used) - 1
+    return verts[used], remap[faces]
+
+
+def grid_bytes(grid: Grid, itemsize: int) -> int:
+    return grid.samples * itemsize
+
+
+def estimate_peak_bytes(grid: Grid, itemsize: int) -> int:
+    """Peak memory of dense meshing: the grid, plus marching cubes' and the mesh's share.
+
+    Measured (benchmarks/bench_mesh.py): a 513^3 Menger level 3 grid of 0.5 GiB
+    peaked at about 2.3x the grid; the mesh of a surface grows with resolution^2,
+    so this factor is largest at low resolution, where it does not matter.
+    """
+    return int(2.6 * grid_bytes(grid, itemsize)) + 64 * 2 ** 20
+
+
+def available_memory_bytes() -> int:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 4 * 2 ** 30
+
+
+def default_memory_budget() -> int:
+    """A safe share of the machine: 70% of the memory available now."""
+    return int(0.7 * available_memory_bytes())
+
+
+def format_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def check_memory(grid: Grid, itemsize: int, budget: int):
+    need = estimate_peak_bytes(grid, itemsize)
+    if need > budget:
+        side = max(grid.shape) - 1
+        fit = int(side * (budget / need) ** (1 / 3))
+        raise UsageError(
+            f"resolution {side} needs about {format_bytes(need)} ({grid.shape[0]}x{grid.shape[1]}x"
+            f"{grid.shape[2]} samples), more than the memory budget of {format_bytes(budget)}; "
+            f"use --resolution {fit} or less, or raise --max-memory")
+    return need
+
+
+def parse_bytes(text: str) -> int:
+    """'1.5G', '800M', '2GiB', '1000000' -> bytes."""
+    import re
+
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([kKmMgGtT]?)(i?[bB])?\s*", str(text))
+    if not m:
+        raise UsageError(f"--max-memory: expected a size such as 1.5G or 800M, got {text!r}")
+    scale = {"": 1, "k": 2 ** 10, "m": 2 ** 20, "g": 2 ** 30, "t": 2 ** 40}[m[2].lower()]
+    value = float(m[1]) * scale
+    if not math.isfinite(value) or value <= 0:
+        raise UsageError(f"--max-memory: must be > 0, got {text!r}")
+    return int(value)

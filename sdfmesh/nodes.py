@@ -1,0 +1,813 @@
+"""The scene tree: one class per node type, each declaring in one place
+
+* its parameters (validated the same way from a scene file or the Python DSL),
+* a float64 NumPy reference of its distance function (the truth kernels are tested against),
+* a Lipschitz bound L, and whether it is an exact distance or only a bound,
+* its bounding box,
+* its OpenCL emission: one line per node, calling functions from kernels/nodes/*.cl.
+
+Numbers go into the params buffer, never into the source, so a changed radius or
+fractal level does not rebuild the program.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from . import reference_noise
+from .errors import SceneError
+
+REQUIRED = object()
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of a node: its kind, default and allowed range."""
+
+    name: str
+    kind: str  # "float", "int" or "vec3"
+    default: Any = REQUIRED
+    low: float | None = None  # inclusive lower limit
+    low_open: bool = False  # True: the lower limit itself is not allowed
+    high: float | None = None  # inclusive upper limit
+    doc: str = ""
+
+    def coerce(self, value: Any, path: str) -> Any:
+        where = f"{path}.{self.name}"
+        if self.kind == "vec3":
+            if (not isinstance(value, (list, tuple)) or len(value) != 3
+                    or not all(_is_number(v) for v in value)):
+                raise SceneError(where, f"must be a list of 3 numbers, got {_show(value)}")
+            vec = tuple(float(v) for v in value)
+            if not all(math.isfinite(v) for v in vec):
+                raise SceneError(where, f"must be finite, got {_show(value)}")
+            return vec
+        if self.kind == "int":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                    isinstance(value, float) and not value.is_integer()):
+                raise SceneError(where, f"must be a whole number, got {_show(value)}")
+            number = int(value)
+        else:
+            if not _is_number(value):
+                raise SceneError(where, f"must be a number, got {_show(value)}")
+            number = float(value)
+            if not math.isfinite(number):
+                raise SceneError(where, f"must be finite, got {_show(value)}")
+        self._check_range(number, where, value)
+        return number
+
+    def _check_range(self, number, where, raw):
+        if self.low is not None:
+            if self.low_open and number <= self.low:
+                raise SceneError(where, f"must be > {_fmt(self.low)}, got {_show(raw)}")
+            if not self.low_open and number < self.low:
+                raise SceneError(where, f"must be >= {_fmt(self.low)}, got {_show(raw)}")
+        if self.high is not None and number > self.high:
+            raise SceneError(where, f"must be <= {_fmt(self.high)}, got {_show(raw)}")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else str(x)
+
+
+def _show(value) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a table"
+    return str(value)
+
+
+NODE_TYPES: dict[str, type[Node]] = {}
+
+
+def register(cls):
+    NODE_TYPES[cls.type_name] = cls
+    return cls
+
+
+class Node:
+    """Base of every node.  Subclasses set the class attributes and the five methods."""
+
+    type_name: ClassVar[str] = ""
+    params: ClassVar[tuple[Param, ...]] = ()
+    min_children: ClassVar[int] = 0
+    max_children: ClassVar[int | None] = 0
+    cl_files: ClassVar[tuple[str, ...]] = ()
+    doc: ClassVar[str] = ""
+
+    def __init__(self, *children: Node, path: str | None = None, **values: Any):
+        self.path = path or self.type_name
+        spec = {p.name: p for p in self.params}
+        for name in values:
+            if name not in spec:
+                known = ", ".join(spec) or "none"
+                raise SceneError(f"{self.path}.{name}",
+                                 f"unknown parameter for {self.type_name} (known: {known})")
+        self.values: dict[str, Any] = {}
+        for p in self.params:
+            if p.name in values:
+                self.values[p.name] = p.coerce(values[p.name], self.path)
+            elif p.default is REQUIRED:
+                raise SceneError(f"{self.path}.{p.name}", f"missing; {self.type_name} needs it")
+            else:
+                self.values[p.name] = p.default
+        self.children = tuple(children)
+        self._check_children()
+        self.check()
+
+    def __getattr__(self, name):
+        values = self.__dict__.get("values")
+        if values is not None and name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    def _check_children(self):
+        n = len(self.children)
+        lo, hi = self.min_children, self.max_children
+        if n < lo or (hi is not None and n > hi):
+            want = f"exactly {lo}" if lo == hi else f"at least {lo}" if hi is None else f"{lo} to {hi}"
+            raise SceneError(f"{self.path}.children",
+                             f"{self.type_name} takes {want} children, got {n}")
+        for c in self.children:
+            if not isinstance(c, Node):
+                raise SceneError(f"{self.path}.children", f"must be nodes, got {_show(c)}")
+
+    def check(self) -> None:
+        """Checks that involve more than one parameter."""
+
+    # -- the node contract -------------------------------------------------
+    def reference(self, p: np.ndarray) -> np.ndarray:
+        """Float64 distance at points p of shape (N, 3)."""
+        raise NotImplementedError
+
+    def lipschitz(self) -> float:
+        return 1.0
+
+    def is_exact(self) -> bool:
+        return True
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def emit(self, em, pt: tuple[str, str, str]) -> str:
+        """Append this node's lines to the emitter; return the variable holding the distance."""
+        raise NotImplementedError
+
+    # -- the tree ------------------------------------------------------------
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"type": self.type_name}
+        for k, v in self.values.items():
+            d[k] = list(v) if isinstance(v, tuple) else v
+        if self.children:
+            d["children"] = [c.to_dict() for c in self.children]
+        return d
+
+    def walk(self):
+        yield self
+        for c in self.children:
+            yield from c.walk()
+
+    def __repr__(self):
+        args = ", ".join(f"{k}={v!r}" for k, v in self.values.items())
+        kids = ", ".join(repr(c) for c in self.children)
+        return f"{self.type_name}({', '.join(s for s in (kids, args) if s)})"
+
+    # -- the DSL: operators build the same tree as a scene file ----------------
+    def __or__(self, other):
+        return Union(self, other)
+
+    def __and__(self, other):
+        return Intersection(self, other)
+
+    def __sub__(self, other):
+        return Difference(self, other)
+
+    def translate(self, offset):
+        return Translate(self, offset=offset)
+
+    def rotate(self, axis, degrees):
+        return Rotate(self, axis=axis, degrees=degrees)
+
+    def scale(self, factor):
+        return Scale(self, factor=factor)
+
+    def displace(self, **fbm):
+        return Displace(self, **fbm)
+
+    def smooth_union(self, other, k):
+        return SmoothUnion(self, other, k=k)
+
+    def smooth_intersection(self, other, k):
+        return SmoothIntersection(self, other, k=k)
+
+    def smooth_difference(self, other, k):
+        return SmoothDifference(self, other, k=k)
+
+
+def _box(half) -> tuple[np.ndarray, np.ndarray]:
+    h = np.asarray(half, dtype=float) * np.ones(3)
+    return -h, h
+
+
+def _norm(p):
+    return np.sqrt(np.sum(p * p, axis=-1))
+
+
+# --------------------------------------------------------------------------
+# Primitives: exact distances, L = 1.
+# --------------------------------------------------------------------------
+
+@register
+class Sphere(Node):
+    type_name = "sphere"
+    doc = "sphere of `radius` at the origin"
+    params = (Param("radius", "float", 1.0, low=0, low_open=True),)
+    cl_files = ("primitives.cl",)
+
+    def reference(self, p):
+        return _norm(p) - self.radius
+
+    def bounds(self):
+        return _box(self.radius)
+
+    def emit(self, em, pt):
+        return em.let(f"sd_sphere({em.xyz(pt)}, {em.param(self.radius)})", self)
+
+
+@register
+class Box(Node):
+    type_name = "box"
+    doc = "box with full edge lengths `size`, edges rounded by `round`"
+    params = (Param("size", "vec3", (1.0, 1.0, 1.0)),
+              Param("round", "float", 0.0, low=0))
+    cl_files = ("primitives.cl",)
+
+    def check(self):
+        if min(self.size) <= 0:
+            raise SceneError(f"{self.path}.size", f"every edge must be > 0, got {list(self.size)}")
+        if self.round > min(self.size) / 2:
+            raise SceneError(f"{self.path}.round",
+                             f"must be <= half the shortest edge ({min(self.size) / 2}), got {self.round}")
+
+    def reference(self, p):
+        q = np.abs(p) - np.asarray(self.size) / 2 + self.round
+        outside = _norm(np.maximum(q, 0))
+        inside = np.minimum(q.max(axis=1), 0)
+        return outside + inside - self.round
+
+    def bounds(self):
+        return _box(np.asarray(self.size) / 2)
+
+    def emit(self, em, pt):
+        hx, hy, hz = (em.param(s / 2) for s in self.size)
+        return em.let(f"sd_box({em.xyz(pt)}, {hx}, {hy}, {hz}, {em.param(self.round)})", self)
+
+
+@register
+class Torus(Node):
+    type_name = "torus"
+    doc = "torus in the xz plane around the y axis"
+    params = (Param("major_radius", "float", 1.0, low=0, low_open=True),
+              Param("minor_radius", "float", 0.25, low=0, low_open=True))
+    cl_files = ("primitives.cl",)
+
+    def reference(self, p):
+        q = np.hypot(p[:, 0], p[:, 2]) - self.major_radius
+        return np.hypot(q, p[:, 1]) - self.minor_radius
+
+    def bounds(self):
+        r = self.major_radius + self.minor_radius
+        return np.array([-r, -self.minor_radius, -r]), np.array([r, self.minor_radius, r])
+
+    def emit(self, em, pt):
+        return em.let(f"sd_torus({em.xyz(pt)}, {em.param(self.major_radius)}, "
+                      f"{em.param(self.minor_radius)})", self)
+
+
+@register
+class Cylinder(Node):
+    type_name = "cylinder"
+    doc = "capped cylinder along the y axis, centred at the origin"
+    params = (Param("radius", "float", 0.5, low=0, low_open=True),
+              Param("height", "float", 1.0, low=0, low_open=True))
+    cl_files = ("primitives.cl",)
+
+    def reference(self, p):
+        dx = np.hypot(p[:, 0], p[:, 2]) - self.radius
+        dy = np.abs(p[:, 1]) - self.height / 2
+        return np.minimum(np.maximum(dx, dy), 0) + np.hypot(np.maximum(dx, 0), np.maximum(dy, 0))
+
+    def bounds(self):
+        r, h = self.radius, self.height / 2
+        return np.array([-r, -h, -r]), np.array([r, h, r])
+
+    def emit(self, em, pt):
+        return em.let(f"sd_cylinder({em.xyz(pt)}, {em.param(self.radius)}, "
+                      f"{em.param(self.height / 2)})", self)
+
+
+@register
+class Plane(Node):
+    type_name = "plane"
+    doc = "half-space n.p <= offset (solid below the plane); unbounded"
+    params = (Param("normal", "vec3", (0.0, 1.0, 0.0)),
+              Param("offset", "float", 0.0))
+    cl_files = ("primitives.cl",)
+
+    def check(self):
+        if np.linalg.norm(self.normal) == 0:
+            raise SceneError(f"{self.path}.normal", "must not be zero, got [0, 0, 0]")
+
+    def unit_normal(self):
+        n = np.asarray(self.normal)
+        return n / np.linalg.norm(n)
+
+    def reference(self, p):
+        return p @ self.unit_normal() - self.offset
+
+    def bounds(self):
+        lo, hi = np.full(3, -INF), np.full(3, INF)
+        n = self.unit_normal()
+        axis = np.flatnonzero(np.abs(n) == 1.0)
+        if len(axis):  # an axis-aligned half-space is bounded on one side
+            a = axis[0]
+            if n[a] > 0:
+                hi[a] = self.offset
+            else:
+                lo[a] = -self.offset
+        return lo, hi
+
+    def emit(self, em, pt):
+        nx, ny, nz = (em.param(c) for c in self.unit_normal())
+        return em.let(f"sd_plane({em.xyz(pt)}, {nx}, {ny}, {nz}, {em.param(self.offset)})", self)
+
+
+# --------------------------------------------------------------------------
+# CSG.  min / max keep the largest child L; the result is a bound, not exact.
+# --------------------------------------------------------------------------
+
+class _Combine(Node):
+    min_children = 1
+    max_children = None
+
+    def lipschitz(self):
+        return max(c.lipschitz() for c in self.children)
+
+    def is_exact(self):
+        return len(self.children) == 1 and self.children[0].is_exact()
+
+    def _child_values(self, p):
+        return [c.reference(p) for c in self.children]
+
+    def _child_vars(self, em, pt):
+        return [c.emit(em, pt) for c in self.children]
+
+
+def _union_bounds(children, grow=0.0):
+    los, his = zip(*(c.bounds() for c in children))
+    return np.min(los, axis=0) - grow, np.max(his, axis=0) + grow
+
+
+def _intersection_bounds(children):
+    los, his = zip(*(c.bounds() for c in children))
+    return np.max(los, axis=0), np.min(his, axis=0)
+
+
+@register
+class Union(_Combine):
+    type_name = "union"
+    doc = "union of the children (min)"
+
+    def reference(self, p):
+        return np.min(self._child_values(p), axis=0)
+
+    def bounds(self):
+        return _union_bounds(self.children)
+
+    def emit(self, em, pt):
+        vs = self._child_vars(em, pt)
+        return em.let(_fold("fmin", vs), self)
+
+
+@register
+class Intersection(_Combine):
+    type_name = "intersection"
+    doc = "intersection of the children (max)"
+
+    def reference(self, p):
+        return np.max(self._child_values(p), axis=0)
+
+    def bounds(self):
+        return _intersection_bounds(self.children)
+
+    def emit(self, em, pt):
+        return em.let(_fold("fmax", self._child_vars(em, pt)), self)
+
+
+@register
+class Difference(_Combine):
+    type_name = "difference"
+    doc = "the first child minus the others: max(a, -b, -c, ...)"
+    min_children = 2
+
+    def reference(self, p):
+        first, *rest = self._child_values(p)
+        return np.max([first] + [-r for r in rest], axis=0)
+
+    def bounds(self):
+        return self.children[0].bounds()
+
+    def emit(self, em, pt):
+        first, *rest = self._child_vars(em, pt)
+        return em.let(_fold("fmax", [first] + [f"-{v}" for v in rest]), self)
+
+
+def _fold(fn, args):
+    expr = args[0]
+    for a in args[1:]:
+        expr = f"{fn}({expr}, {a})"
+    return expr
+
+
+def _smin(a, b, k):
+    h = np.maximum(k - np.abs(a - b), 0) / k
+    return np.minimum(a, b) - h * h * k * 0.25
+
+
+class _Smooth(_Combine):
+    min_children = 2
+    params = (Param("k", "float", 0.1, low=0, low_open=True, doc="blend radius"),)
+    cl_files = ("smooth.cl",)
+
+
+@register
+class SmoothUnion(_Smooth):
+    type_name = "smooth_union"
+    doc = "union blended over a radius k (polynomial smooth min)"
+
+    def reference(self, p):
+        vals = self._child_values(p)
+        acc = vals[0]
+        for v in vals[1:]:
+            acc = _smin(acc, v, self.k)
+        return acc
+
+    def bounds(self):
+        return _union_bounds(self.children, grow=self.k / 4)
+
+    def emit(self, em, pt):
+        vs = self._child_vars(em, pt)
+        k = em.param(self.k)
+        acc = vs[0]
+        for v in vs[1:]:
+            acc = em.let(f"smooth_min({acc}, {v}, {k})", self)
+        return acc
+
+
+@register
+class SmoothIntersection(_Smooth):
+    type_name = "smooth_intersection"
+    doc = "intersection blended over a radius k"
+
+    def reference(self, p):
+        vals = self._child_values(p)
+        acc = vals[0]
+        for v in vals[1:]:
+            acc = -_smin(-acc, -v, self.k)
+        return acc
+
+    def bounds(self):
+        return _intersection_bounds(self.children)
+
+    def emit(self, em, pt):
+        vs = self._child_vars(em, pt)
+        k = em.param(self.k)
+        acc = vs[0]
+        for v in vs[1:]:
+            acc = em.let(f"smooth_max({acc}, {v}, {k})", self)
+        return acc
+
+
+@register
+class SmoothDifference(_Smooth):
+    type_name = "smooth_difference"
+    doc = "the first child minus the others, blended over a radius k"
+
+    def reference(self, p):
+        vals = self._child_values(p)
+        acc = vals[0]
+        for v in vals[1:]:
+            acc = -_smin(-acc, v, self.k)
+        return acc
+
+    def bounds(self):
+        return self.children[0].bounds()
+
+    def emit(self, em, pt):
+        vs = self._child_vars(em, pt)
+        k = em.param(self.k)
+        acc = vs[0]
+        for v in vs[1:]:
+            acc = em.let(f"smooth_max({acc}, -{v}, {k})", self)
+        return acc
+
+
+# --------------------------------------------------------------------------
+# Transforms: rigid motions and uniform scale keep L and exactness.
+# --------------------------------------------------------------------------
+
+class _Transform(Node):
+    min_children = 1
+    max_children = 1
+
+    @property
+    def child(self) -> Node:
+        return self.children[0]
+
+    def lipschitz(self):
+        return self.child.lipschitz()
+
+    def is_exact(self):
+        return self.child.is_exact()
+
+
+@register
+class Translate(_Transform):
+    type_name = "translate"
+    doc = "moves the child by `offset`"
+    params = (Param("offset", "vec3", REQUIRED),)
+
+    def reference(self, p):
+        return self.child.reference(p - np.asarray(self.offset))
+
+    def bounds(self):
+        lo, hi = self.child.bounds()
+        return lo + self.offset, hi + self.offset
+
+    def emit(self, em, pt):
+        ox, oy, oz = (em.param(c) for c in self.offset)
+        q = em.point(f"{pt[0]} - {ox}", f"{pt[1]} - {oy}", f"{pt[2]} - {oz}", self)
+        return self.child.emit(em, q)
+
+
+def rotation_matrix(axis, degrees) -> np.ndarray:
+    """Rodrigues' rotation matrix: turns by `degrees` about `axis`, right-handed."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    t = math.radians(degrees)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
+
+
+@register
+class Rotate(_Transform):
+    type_name = "rotate"
+    doc = "turns the child by `degrees` about `axis` (right-handed)"
+    params = (Param("axis", "vec3", (0.0, 0.0, 1.0)),
+              Param("degrees", "float", REQUIRED))
+
+    def check(self):
+        if np.linalg.norm(self.axis) == 0:
+            raise SceneError(f"{self.path}.axis", "must not be zero, got [0, 0, 0]")
+
+    def matrix(self):
+        return rotation_matrix(self.axis, self.degrees)
+
+    def reference(self, p):
+        # Evaluate the child at R^T p; for row vectors that is p @ R.
+        return self.child.reference(p @ self.matrix())
+
+    def bounds(self):
+        lo, hi = self.child.bounds()
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return np.full(3, -INF), np.full(3, INF)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        turned = corners @ self.matrix().T
+        return turned.min(axis=0), turned.max(axis=0)
+
+    def emit(self, em, pt):
+        m = self.matrix().T  # R^T: rows give the child's coordinates
+        rows = []
+        for r in range(3):
+            c0, c1, c2 = (em.param(m[r, c]) for c in range(3))
+            rows.append(f"{c0} * {pt[0]} + {c1} * {pt[1]} + {c2} * {pt[2]}")
+        return self.child.emit(em, em.point(*rows, node=self))
+
+
+@register
+class Scale(_Transform):
+    type_name = "scale"
+    doc = "scales the child uniformly by `factor`"
+    params = (Param("factor", "float", REQUIRED, low=0, low_open=True),)
+
+    def reference(self, p):
+        return self.child.reference(p / self.factor) * self.factor
+
+    def bounds(self):
+        lo, hi = self.child.bounds()
+        return lo * self.factor, hi * self.factor
+
+    def emit(self, em, pt):
+        s = em.param(self.factor)
+        q = em.point(f"{pt[0]} / {s}", f"{pt[1]} / {s}", f"{pt[2]} / {s}", self)
+        return em.let(f"{self.child.emit(em, q)} * {s}", self)
+
+
+# --------------------------------------------------------------------------
+# Fractals: loop nodes with a level, not unrolled trees.
+# --------------------------------------------------------------------------
+
+def menger_reference(p: np.ndarray, level: int) -> np.ndarray:
+    """Quilez's iterative Menger sponge for [-1, 1]^3, float64."""
+    q = np.abs(p) - 1.0
+    d = _norm(np.maximum(q, 0)) + np.minimum(q.max(axis=1), 0)
+    s = 1.0
+    for _ in range(level):
+        a = np.mod(p * s, 2.0) - 1.0  # numpy's mod floors, like GLSL's
+        s *= 3.0
+        r = np.abs(1.0 - 3.0 * np.abs(a))
+        da = np.maximum(r[:, 0], r[:, 1])
+        db = np.maximum(r[:, 1], r[:, 2])
+        dc = np.maximum(r[:, 2], r[:, 0])
+        d = np.maximum(d, (np.minimum(da, np.minimum(db, dc)) - 1.0) / s)
+    return d
+
+
+@register
+class Menger(Node):
+    type_name = "menger"
+    doc = "Menger sponge; `size` is the cube's edge length, centred at the origin"
+    params = (Param("level", "int", 3, low=0, high=16),
+              Param("size", "float", 2.0, low=0, low_open=True))
+    cl_files = ("primitives.cl", "menger.cl")
+
+    def is_exact(self):
+        return self.level == 0
+
+    def reference(self, p):
+        h = self.size / 2
+        return menger_reference(p / h, self.level) * h
+
+    def bounds(self):
+        return _box(self.size / 2)
+
+    def emit(self, em, pt):
+        h = em.param(self.size / 2)
+        q = em.point(f"{pt[0]} / {h}", f"{pt[1]} / {h}", f"{pt[2]} / {h}", self)
+        return em.let(f"sd_menger_unit({em.xyz(q)}, (int){em.param(self.level)}) * {h}", self)
+
+
+SIERPINSKI_VERTICES = np.array([[1, 1, 1], [-1, -1, 1], [1, -1, -1], [-1, 1, -1]], dtype=float)
+
+
+def sierpinski_reference(p: np.ndarray, level: int) -> np.ndarray:
+    """Folding Sierpinski tetrahedron for the unit vertices, float64 (same method as the kernel)."""
+    p = p.copy()
+    for _ in range(level):
+        dots = p @ SIERPINSKI_VERTICES.T
+        nearest = np.argmax(dots, axis=1)  # ties go to the lowest index, as in the kernel
+        x, y, z = p[:, 0].copy(), p[:, 1].copy(), p[:, 2].copy()
+        fx = np.select([nearest == 1, nearest == 3], [-y, -z], x)
+        fy = np.select([nearest == 1, nearest == 2], [-x, -z], y)
+        fz = np.select([nearest == 2, nearest == 3], [-y, -x], z)
+        p = 2.0 * np.stack([fx, fy, fz], axis=1) - 1.0
+    planes = np.stack([-p.sum(1), p[:, 0] + p[:, 1] - p[:, 2], p[:, 0] - p[:, 1] + p[:, 2],
+                       -p[:, 0] + p[:, 1] + p[:, 2]], axis=1)
+    return (planes.max(axis=1) - 1.0) / np.sqrt(3.0) * 0.5 ** level
+
+
+@register
+class Sierpinski(Node):
+    type_name = "sierpinski"
+    doc = "Sierpinski tetrahedron by folding; vertices (±size, ±size, ±size), even minus signs"
+    params = (Param("level", "int", 4, low=0, high=20),
+              Param("size", "float", 1.0, low=0, low_open=True))
+    cl_files = ("sierpinski.cl",)
+
+    def is_exact(self):
+        return False  # the face-plane distance underestimates near edges and tips
+
+    def reference(self, p):
+        return sierpinski_reference(p / self.size, self.level) * self.size
+
+    def bounds(self):
+        return _box(self.size)
+
+    def emit(self, em, pt):
+        s = em.param(self.size)
+        q = em.point(f"{pt[0]} / {s}", f"{pt[1]} / {s}", f"{pt[2]} / {s}", self)
+        return em.let(f"sd_sierpinski_unit({em.xyz(q)}, (int){em.param(self.level)}) * {s}", self)
+
+
+def mandelbulb_reference(p: np.ndarray, power: float, iterations: int) -> np.ndarray:
+    z = p.copy()
+    dr = np.ones(len(p))
+    r = _norm(z)
+    for _ in range(iterations):
+        active = r <= 2.0
+        if not active.any():
+            break
+        rs = np.maximum(r, 1e-20)
+        theta = np.arccos(np.clip(z[:, 2] / rs, -1, 1)) * power
+        phi = np.arctan2(z[:, 1], z[:, 0]) * power
+        rp = rs ** (power - 1)
+        new_dr = rp * power * dr + 1
+        zr = rp * rs
+        new = np.stack([zr * np.sin(theta) * np.cos(phi), zr * np.sin(theta) * np.sin(phi),
+                        zr * np.cos(theta)], axis=1) + p
+        z = np.where(active[:, None], new, z)
+        dr = np.where(active, new_dr, dr)
+        r = _norm(z)
+    rs = np.maximum(r, 1e-20)
+    return 0.5 * np.log(rs) * rs / dr
+
+
+@register
+class Mandelbulb(Node):
+    type_name = "mandelbulb"
+    doc = "Mandelbulb distance estimate, bailout radius 2"
+    params = (Param("power", "float", 8.0, low=2, high=16),
+              Param("iterations", "int", 8, low=1, high=64))
+    cl_files = ("mandelbulb.cl",)
+
+    def lipschitz(self):
+        # The estimate is not a strict bound.  On random pairs near the set its
+        # difference quotient stays below 1 by measurement (tests/test_nodes.py
+        # checks 2 with margin); 2 keeps sphere tracing and pruning safe.
+        return 2.0
+
+    def is_exact(self):
+        return False
+
+    def reference(self, p):
+        return mandelbulb_reference(p, self.power, self.iterations)
+
+    def bounds(self):
+        return _box(1.25 if self.power >= 6 else 1.6 if self.power >= 3 else 2.0)
+
+    def emit(self, em, pt):
+        return em.let(f"sd_mandelbulb({em.xyz(pt)}, {em.param(self.power)}, "
+                      f"(int){em.param(self.iterations)})", self)
+
+
+# --------------------------------------------------------------------------
+# Noise: fBM of value noise added to the child's distance.
+# --------------------------------------------------------------------------
+
+@register
+class Displace(Node):
+    type_name = "displace"
+    doc = "adds amplitude * fBM(frequency * p) to the child's distance, optional domain warp"
+    min_children = 1
+    max_children = 1
+    params = (Param("octaves", "int", 4, low=1, high=12),
+              Param("amplitude", "float", 0.1, low=0),
+              Param("frequency", "float", 2.0, low=0, low_open=True),
+              Param("hurst", "float", 1.0, low=0, low_open=True, high=2),
+              Param("seed", "int", 0, low=0, high=2 ** 24 - 1),
+              Param("warp", "float", 0.0, low=0))
+    cl_files = ("noise.cl",)
+
+    @property
+    def gain(self) -> float:
+        return 2.0 ** -self.hurst
+
+    def displacement_lipschitz(self) -> float:
+        lf = reference_noise.fbm_lipschitz(self.octaves, self.gain)
+        warp = 1.0 + self.warp * math.sqrt(3.0) * lf  # |d q / d p| / frequency
+        return self.amplitude * self.frequency * lf * warp
+
+    def lipschitz(self):
+        return self.children[0].lipschitz() + self.displacement_lipschitz()
+
+    def is_exact(self):
+        return self.amplitude == 0 and self.children[0].is_exact()
+
+    def reference(self, p):
+        disp = reference_noise.fbm_displacement(p, self.amplitude, self.frequency, self.octaves,
+                                                self.gain, self.seed, self.warp)
+        return self.children[0].reference(p) + disp
+
+    def bounds(self):
+        lo, hi = self.children[0].bounds()
+        return lo - self.amplitude, hi + self.amplitude
+
+    def emit(self, em, pt):
+        child = self.children[0].emit(em, pt)
+        args = ", ".join([em.xyz(pt), em.param(self.amplitude), em.param(self.frequency),
+                          f"(int){em.param(self.octaves)}", em.param(self.gain),
+                          f"(uint){em.param(self.seed)}", em.param(self.warp)])
+        return em.let(f"{child} + fbm_displacement({args})", self)

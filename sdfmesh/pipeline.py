@@ -1,0 +1,131 @@
+"""The mesh job end to end: scene -> grid -> marching cubes -> checked mesh -> report.
+
+Each stage returns plain values, so the Python API can stop at any of them:
+`sample_scene` gives the grid, `mesh_scene` the checked mesh and its report.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import codegen, meshing
+from .errors import ValidationError
+from .export import write_mesh
+from .nodes import Node
+from .progress import QUIET, Progress
+from .runtime import default_runtime
+from .sampling import Evaluator, Grid
+from .scene import Scene
+from .validate import MeshCheck, check_mesh
+
+
+@dataclass
+class MeshResult:
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int64, counter-clockwise seen from outside
+    check: MeshCheck
+    grid: Grid
+    report: dict
+
+    def write(self, path, force: bool = False):
+        """Write the mesh by suffix; a mesh that failed its checks needs force=True."""
+        if not self.check.manifold and not force:
+            raise ValidationError("the mesh is not a closed manifold (" + "; ".join(self.check.problems)
+                                  + "); not written (--force writes it anyway)")
+        t = time.perf_counter()
+        out = write_mesh(path, self.vertices, self.faces)
+        self.report["timings"]["export"] = time.perf_counter() - t
+        self.report["timings"]["total"] += self.report["timings"]["export"]
+        self.report["output"] = str(out)
+        return out
+
+
+def _as_scene(scene) -> Scene:
+    return scene if isinstance(scene, Scene) else Scene(root=scene)
+
+
+def scene_bounds(scene: Scene):
+    if scene.mesh.bounds is not None:
+        return np.array(scene.mesh.bounds[0]), np.array(scene.mesh.bounds[1])
+    return scene.root.bounds()
+
+
+def plan(scene: Scene | Node, resolution: int | None = None):
+    scene = _as_scene(scene)
+    lo, hi = scene_bounds(scene)
+    return meshing.plan_grid(lo, hi, resolution or scene.mesh.resolution)
+
+
+def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
+               max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
+               progress: Progress = QUIET, use_manifold3d: bool = True) -> MeshResult:
+    """Mesh a scene (or a bare node tree) on a dense grid and check the result."""
+    scene = _as_scene(scene)
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+    precision = precision or scene.mesh.precision
+    resolution = resolution or scene.mesh.resolution
+    lo, hi = scene_bounds(scene)
+    grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
+    itemsize = 8 if precision == "double" else 4
+    budget = max_memory or meshing.default_memory_budget()
+    estimate = meshing.check_memory(grid, itemsize, budget)  # before any large allocation
+
+    t = time.perf_counter()
+    codegen.generate(scene.root)  # timed on its own; Evaluator repeats this cheap step
+    timings["codegen"] = time.perf_counter() - t
+    t = time.perf_counter()
+    runtime = default_runtime()
+    evaluator = Evaluator(scene.root, precision=precision, runtime=runtime)
+    timings["build"] = time.perf_counter() - t
+
+    progress.stage("sampling")
+    t = time.perf_counter()
+    values = evaluator.grid(grid, tie=meshing.TIE_FRACTION * grid.h, progress=progress.update)
+    timings["sample"] = time.perf_counter() - t
+    meshing.check_outer_layer(values, grid)
+
+    progress.stage("meshing")
+    t = time.perf_counter()
+    verts, faces = meshing.marching_cubes(values, grid)
+    del values
+    timings["mesh"] = time.perf_counter() - t
+
+    progress.stage("checking")
+    t = time.perf_counter()
+    check = check_mesh(verts, faces, use_manifold3d=use_manifold3d)
+    lipschitz = scene.root.lipschitz()
+    vertex_error = np.abs(evaluator.points(verts)) / lipschitz / grid.h if len(verts) else np.zeros(1)
+    timings["validate"] = time.perf_counter() - t
+    progress.done()
+    timings["total"] = time.perf_counter() - start
+
+    report = {
+        **{k: v for k, v in check.as_dict().items()},
+        "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()],
+        "scene_bounds": [lo.tolist(), hi.tolist()],
+        "resolution": resolution,
+        "grid_shape": list(grid.shape),
+        "voxel_size": grid.h,
+        "lipschitz": lipschitz,
+        "exact_distance": scene.root.is_exact(),
+        "precision": precision,
+        "evaluations": evaluator.evaluations,
+        "device": runtime.info.label,
+        "timings": timings,
+        "memory_estimate_bytes": estimate,
+        "peak_memory_bytes": peak_memory_bytes(),
+        "max_vertex_error": float(vertex_error.max()),
+        "scene": scene.source,
+        "tree": scene.root.to_dict(),
+    }
+    return MeshResult(verts, faces, check, grid, report)
+
+
+def peak_memory_bytes() -> int:
+    """The process's peak resident memory (Linux reports kibibytes)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

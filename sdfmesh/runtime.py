@@ -1,0 +1,164 @@
+"""OpenCL: which device, building programs, caching them.
+
+The fastest device is chosen (a GPU before a CPU; among CPU drivers the newest
+PoCL), unless SDFMESH_DEVICE names one ("0:0" for platform 0 device 0, or a part
+of its name).  Built programs are cached in memory per process and on disk by
+pyopencl and PoCL under SDFMESH_CACHE_DIR (default ~/.cache/sdfmesh), so a second
+process skips the ~1 s cold build.  Set SDFMESH_DEBUG=1 to print the generated
+source of every program built.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from .errors import DeviceError
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("SDFMESH_CACHE_DIR") or Path.home() / ".cache" / "sdfmesh"
+    return Path(root)
+
+
+def _prepare_environment():
+    # PoCL reads its cache location when it is first loaded, so set it before
+    # pyopencl is imported.
+    os.environ.setdefault("POCL_CACHE_DIR", str(cache_dir() / "pocl"))
+
+
+def _import_cl():
+    _prepare_environment()
+    try:
+        import pyopencl as cl
+    except ImportError as e:  # pragma: no cover - depends on the installation
+        raise DeviceError(f"pyopencl is not installed ({e}); run: pip install 'pyopencl[pocl]'") from e
+    return cl
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    platform_index: int
+    device_index: int
+    platform: str
+    name: str
+    kind: str
+    version: str
+    compute_units: int
+    global_memory: int
+    double: bool
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} [{self.platform}, {self.version}]"
+
+
+def _kind(cl, dev) -> str:
+    t = dev.type
+    if t & cl.device_type.GPU:
+        return "GPU"
+    if t & cl.device_type.ACCELERATOR:
+        return "accelerator"
+    return "CPU"
+
+
+def list_devices() -> list[DeviceInfo]:
+    cl = _import_cl()
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error as e:
+        raise DeviceError(
+            "no OpenCL platform found. Install a driver: pip install pocl-binary-distribution, "
+            f"or on Debian: apt-get install pocl-opencl-icd ({e})") from e
+    out = []
+    for pi, plat in enumerate(platforms):
+        try:
+            devices = plat.get_devices()
+        except cl.Error:
+            continue
+        for di, dev in enumerate(devices):
+            out.append(DeviceInfo(pi, di, plat.name.strip(), dev.name.strip(), _kind(cl, dev),
+                                  plat.version.strip(), dev.max_compute_units,
+                                  dev.global_mem_size, bool(dev.double_fp_config)))
+    if not out:
+        raise DeviceError("OpenCL found no device. Install a driver: pip install "
+                          "pocl-binary-distribution, or on Debian: apt-get install pocl-opencl-icd")
+    return out
+
+
+def _rank(d: DeviceInfo):
+    kind = {"GPU": 2, "accelerator": 1, "CPU": 0}[d.kind]
+    version = tuple(int(x) for x in re.findall(r"PoCL (\d+)\.(\d+)", d.version)[:1][0]) \
+        if "PoCL" in d.version else (0, 0)
+    # Release builds before release candidates of the same version.
+    return (kind, version, "rc" not in d.version, d.compute_units)
+
+
+def choose_device(devices: list[DeviceInfo]) -> DeviceInfo:
+    wanted = os.environ.get("SDFMESH_DEVICE", "").strip()
+    if wanted:
+        m = re.fullmatch(r"(\d+):(\d+)", wanted)
+        for d in devices:
+            if (m and (d.platform_index, d.device_index) == (int(m[1]), int(m[2]))) or (
+                    not m and wanted.lower() in f"{d.platform} {d.name}".lower()):
+                return d
+        raise DeviceError(f"SDFMESH_DEVICE={wanted!r} matches no device; see `sdfmesh devices`")
+    return max(devices, key=_rank)
+
+
+class Runtime:
+    """One OpenCL context and queue on the chosen device."""
+
+    def __init__(self, info: DeviceInfo):
+        cl = _import_cl()
+        self.cl = cl
+        self.info = info
+        device = cl.get_platforms()[info.platform_index].get_devices()[info.device_index]
+        self.device = device
+        self.context = cl.Context([device])
+        self.queue = cl.CommandQueue(self.context)
+        self._programs: dict[tuple[str, str], object] = {}
+
+    def build(self, source: str, double: bool = False):
+        """Build (or fetch from cache) a program; a failure names the saved source and log."""
+        if double and not self.info.double:
+            raise DeviceError(f"{self.info.label} has no double precision; use --precision float")
+        options = "-DSDF_DOUBLE=1" if double else "-DSDF_DOUBLE=0"
+        key = (source, options)
+        if key in self._programs:
+            return self._programs[key]
+        if os.environ.get("SDFMESH_DEBUG"):
+            print(_numbered(source), file=sys.stderr)
+        cache = cache_dir() / "pyopencl"
+        cache.mkdir(parents=True, exist_ok=True)
+        try:
+            program = self.cl.Program(self.context, source).build(
+                options=[options, "-cl-mad-enable"], cache_dir=str(cache))
+        except self.cl.Error as e:
+            saved = _save_failed(source, str(e))
+            raise DeviceError(f"an OpenCL program failed to build on {self.info.label}; "
+                              f"source and build log saved to {saved}") from e
+        self._programs[key] = program
+        return program
+
+
+def _numbered(source: str) -> str:
+    return "\n".join(f"{i + 1:5d}  {line}" for i, line in enumerate(source.splitlines()))
+
+
+def _save_failed(source: str, log: str) -> Path:
+    fd, name = tempfile.mkstemp(prefix="sdfmesh-build-", suffix=".cl")
+    with os.fdopen(fd, "w") as f:
+        f.write(source)
+        f.write("\n/* build log:\n" + log.replace("*/", "* /") + "\n*/\n")
+    return Path(name)
+
+
+@lru_cache(maxsize=1)
+def default_runtime() -> Runtime:
+    return Runtime(choose_device(list_devices()))

@@ -1,0 +1,114 @@
+"""Evaluating a scene's SDF with OpenCL: at arbitrary points, or on a dense grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .codegen import generate
+from .errors import NonFiniteError
+from .kernels import read_kernel
+from .nodes import Node
+from .runtime import Runtime, default_runtime
+
+LANES = 16
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Sample positions origin + h * (i, j, k) for i < shape[0], ..."""
+
+    origin: np.ndarray  # (3,) float64
+    h: float
+    shape: tuple[int, int, int]
+
+    @property
+    def samples(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    def position(self, index) -> np.ndarray:
+        return self.origin + self.h * np.asarray(index, dtype=float)
+
+
+class Evaluator:
+    """A scene compiled for one device and precision."""
+
+    def __init__(self, root: Node, precision: str = "float", runtime: Runtime | None = None):
+        self.root = root
+        self.runtime = runtime or default_runtime()
+        self.double = precision == "double"
+        self.dtype = np.float64 if self.double else np.float32
+        self.generated = generate(root)
+        self.program = self.runtime.build(self.generated.source + "\n" + read_kernel("sample.cl"),
+                                          double=self.double)
+        cl = self.runtime.cl
+        params = self.generated.params.astype(self.dtype)
+        self._params = cl.Buffer(self.runtime.context,
+                                 cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=params)
+        self.evaluations = 0
+        # Fetch each kernel once: pyopencl builds a new kernel object per attribute access.
+        self._grid_kernel = cl.Kernel(self.program, "sample_grid")
+        self._points_kernel = cl.Kernel(self.program, "sample_points")
+
+    def points(self, p: np.ndarray) -> np.ndarray:
+        """SDF at points p (N, 3); returns float64 (N,)."""
+        cl = self.runtime.cl
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        n = len(p)
+        padded = max(LANES, -(-n // LANES) * LANES)
+        coords = np.zeros((3, padded), dtype=self.dtype)
+        coords[:, :n] = p.T
+        ctx, q = self.runtime.context, self.runtime.queue
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        bufs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in coords]
+        out = np.empty(padded, dtype=self.dtype)
+        out_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self._points_kernel.set_args(out_buf, self._params, *bufs)
+        cl.enqueue_nd_range_kernel(q, self._points_kernel, (padded // LANES,), None)
+        cl.enqueue_copy(q, out, out_buf)
+        self.evaluations += n
+        return out[:n].astype(np.float64)
+
+    def grid(self, grid: Grid, tie: float = 0.0, progress=None) -> np.ndarray:
+        """The SDF on a dense grid, float32 or float64 in C order (x slowest).
+
+        Values with |d| < tie are set to +tie (see kernels/sample.cl).  The grid is
+        filled in slabs of x so that progress can be shown; each slab is checked
+        for NaN and Inf before the next one starts.
+        """
+        cl = self.runtime.cl
+        nx, ny, nz = grid.shape
+        out = np.empty(grid.shape, dtype=self.dtype)
+        rows_per_slab = max(1, min(nx, (1 << 22) // max(1, ny * nz)))
+        z_blocks = -(-nz // LANES)
+        kernel = self._grid_kernel
+        ox, oy, oz = (self.dtype(v) for v in grid.origin)
+        for start in range(0, nx, rows_per_slab):
+            stop = min(nx, start + rows_per_slab)
+            slab = out[start:stop]
+            # On a CPU device USE_HOST_PTR lets the kernel write into the numpy array.
+            buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
+                            hostbuf=slab)
+            kernel.set_args(buf, self._params, np.int32(ny), np.int32(nz), np.int32(start),
+                            ox, oy, oz, self.dtype(grid.h), self.dtype(tie))
+            cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks), None)
+            cl.enqueue_copy(self.runtime.queue, slab, buf)  # a no-op map on CPU, a copy on a GPU
+            _check_finite(slab, start, grid)
+            if progress:
+                progress(stop, nx)
+        self.evaluations += grid.samples
+        return out
+
+
+def _check_finite(slab: np.ndarray, start: int, grid: Grid):
+    if np.isfinite(slab).all():
+        return
+    flat = np.flatnonzero(~np.isfinite(slab.ravel()))[0]
+    i, j, k = np.unravel_index(flat, slab.shape)
+    index = (start + i, j, k)
+    pos = grid.position(index)
+    value = slab[i, j, k]
+    raise NonFiniteError(
+        f"the SDF is {value} at grid sample {tuple(int(v) for v in index)}, position "
+        f"({pos[0]:.6g}, {pos[1]:.6g}, {pos[2]:.6g}); nothing was meshed")
