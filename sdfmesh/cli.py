@@ -117,7 +117,9 @@ def cmd_info(args) -> int:
     _print_tree(root, "  ")
     lo, hi = scene_bounds(scene)
     print(f"bounds    [{_vec(lo)}] .. [{_vec(hi)}]")
-    print(f"lipschitz {root.lipschitz():.6g} ({'exact distance' if root.is_exact() else 'a bound'})")
+    kind = {"exact": "an exact distance", "bound": "a distance bound",
+            "estimate": "a distance estimate, not a strict bound"}[root.distance_kind()]
+    print(f"lipschitz {root.lipschitz():.6g} ({kind})")
     gen = generate(root)
     print(f"kernel    {len(gen.params)} params, node files: {', '.join(gen.files) or 'none'}")
     try:

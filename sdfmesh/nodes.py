@@ -158,6 +158,16 @@ class Node:
     def is_exact(self) -> bool:
         return True
 
+    def lipschitz_is_bound(self) -> bool:
+        """False where L is only an estimate (the Mandelbulb's DE is not Lipschitz near the set)."""
+        return all(c.lipschitz_is_bound() for c in self.children)
+
+    def distance_kind(self) -> str:
+        """'exact', 'bound' (never overestimates |d| * L) or 'estimate'."""
+        if not self.lipschitz_is_bound():
+            return "estimate"
+        return "exact" if self.is_exact() else "bound"
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
@@ -744,10 +754,15 @@ class Mandelbulb(Node):
     cl_files = ("mandelbulb.cl",)
 
     def lipschitz(self):
-        # The estimate is not a strict bound.  On random pairs near the set its
-        # difference quotient stays below 1 by measurement (tests/test_nodes.py
-        # checks 2 with margin); 2 keeps sphere tracing and pruning safe.
-        return 2.0
+        # Not a bound: with a fixed iteration count the estimate jumps inside the
+        # chaotic boundary region (difference quotients over 1000 were measured on
+        # random pairs, whatever the bailout radius).  1 is the customary step
+        # factor for this estimate; distance_kind() says "estimate" so nothing
+        # calls it a bound.
+        return 1.0
+
+    def lipschitz_is_bound(self):
+        return False
 
     def is_exact(self):
         return False

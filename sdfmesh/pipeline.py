@@ -112,7 +112,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "grid_shape": list(grid.shape),
         "voxel_size": grid.h,
         "lipschitz": lipschitz,
-        "exact_distance": scene.root.is_exact(),
+        "distance_kind": scene.root.distance_kind(),
         "precision": precision,
         "evaluations": evaluator.evaluations,
         "device": runtime.info.label,

@@ -1,0 +1,21 @@
+"""The installed package carries its OpenCL sources (an editable install would hide this)."""
+
+import sysconfig
+from pathlib import Path
+
+import sdfmesh
+from sdfmesh.kernels import kernel_dir
+
+
+def test_kernels_are_found():
+    for name in ("prelude.cl", "sample.cl", "nodes/menger.cl", "nodes/noise.cl"):
+        assert (kernel_dir() / name).is_file()
+
+
+def test_an_installed_package_reads_its_own_copy():
+    package = Path(sdfmesh.__file__).resolve().parent
+    site = Path(sysconfig.get_paths()["purelib"]).resolve()
+    if site in package.parents:  # installed (CI installs non-editable)
+        assert kernel_dir() == package / "kernels"
+    else:  # a source checkout: the top-level kernels/ folder
+        assert kernel_dir() == package.parent / "kernels"
