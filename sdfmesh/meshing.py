@@ -64,10 +64,14 @@ def marching_cubes(values: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarr
     # With "ij" sample order and the default gradient_direction="descent",
     # scikit-image orients faces outward for negative-inside fields
     # (tests/test_meshing.py pins this).
+    # No sample is zero (the tie rule), so no vertex sits on a grid node and
+    # triangles cannot collapse; allow_degenerate=False would only double the
+    # time.  The validator still counts zero-area triangles.
     verts, faces, _normals, _values = measure.marching_cubes(
-        values, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=False)
+        values, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=True)
     verts = verts.astype(np.float64) + grid.origin
-    return drop_unused_vertices(verts, faces.astype(np.int64))
+    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64)
+    return drop_unused_vertices(verts, faces)
 
 
 def drop_unused_vertices(verts: np.ndarray, faces: np.ndarray):
@@ -83,14 +87,43 @@ def grid_bytes(grid: Grid, itemsize: int) -> int:
     return grid.samples * itemsize
 
 
-def estimate_peak_bytes(grid: Grid, itemsize: int) -> int:
-    """Peak memory of dense meshing: the grid, plus marching cubes' and the mesh's share.
+# Measured on Menger level 3 at 512 (12.8 M triangles, 5.75 GiB): bytes of peak
+# memory per triangle, beyond the grid, over marching cubes, validation (with
+# manifold3d in a child process) and export.
+BYTES_PER_TRIANGLE = 360
+MC_GRID_FACTOR = 1.3  # scikit-image's marching cubes works beside the grid
 
-    Measured (benchmarks/bench_mesh.py): a 513^3 Menger level 3 grid of 0.5 GiB
-    peaked at about 2.3x the grid; the mesh of a surface grows with resolution^2,
-    so this factor is largest at low resolution, where it does not matter.
+
+def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0) -> int:
+    """Peak memory of dense meshing: the grid, marching cubes' share of it, the mesh."""
+    return int((1 + MC_GRID_FACTOR) * grid_bytes(grid, itemsize)
+               + BYTES_PER_TRIANGLE * triangles) + 64 * 2 ** 20
+
+
+def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
+    """Triangles a mesh at `resolution` will have, from surface cells on two coarse grids.
+
+    Surface cells grow as resolution^D with D = 2 for smooth shapes and more
+    for fractals (D is the box-counting dimension, measured here from the two
+    coarse grids); each surface cell gives about two triangles.  Extrapolating
+    a fractal's D overestimates once the detail is resolved: the estimate errs
+    on the safe side.
     """
-    return int(2.6 * grid_bytes(grid, itemsize)) + 64 * 2 ** 20
+    counts = []
+    coarse = (32, 64)
+    for r in coarse:
+        g = plan_grid(lo, hi, r)
+        v = evaluator.grid(g) < 0
+        changes = np.zeros(tuple(s - 1 for s in v.shape), dtype=bool)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    corner = v[dx:dx + changes.shape[0], dy:dy + changes.shape[1], dz:dz + changes.shape[2]]
+                    changes |= corner != v[:-1, :-1, :-1]
+        counts.append(max(int(changes.sum()), 1))
+    dimension = float(np.clip(np.log2(counts[1] / counts[0]), 2.0, 3.0))
+    cells = counts[1] * (resolution / coarse[1]) ** dimension
+    return int(2.2 * cells)
 
 
 def available_memory_bytes() -> int:
@@ -117,8 +150,8 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def check_memory(grid: Grid, itemsize: int, budget: int):
-    need = estimate_peak_bytes(grid, itemsize)
+def check_memory(grid: Grid, itemsize: int, budget: int, triangles: int = 0):
+    need = estimate_peak_bytes(grid, itemsize, triangles)
     if need > budget:
         side = max(grid.shape) - 1
         fit = int(side * (budget / need) ** (1 / 3))

@@ -73,7 +73,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
-    estimate = meshing.check_memory(grid, itemsize, budget)  # before any large allocation
+    meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
     t = time.perf_counter()
     codegen.generate(scene.root)  # timed on its own; Evaluator repeats this cheap step
@@ -82,6 +82,11 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     runtime = default_runtime()
     evaluator = Evaluator(scene.root, precision=precision, runtime=runtime)
     timings["build"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
+    estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the large grid
+    timings["plan"] = time.perf_counter() - t
 
     progress.stage("sampling")
     t = time.perf_counter()
@@ -118,6 +123,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "device": runtime.info.label,
         "timings": timings,
         "memory_estimate_bytes": estimate,
+        "triangles_estimate": triangles,
         "peak_memory_bytes": peak_memory_bytes(),
         "max_vertex_error": float(vertex_error.max()),
         "scene": scene.source,
@@ -127,5 +133,11 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
 
 
 def peak_memory_bytes() -> int:
-    """The process's peak resident memory (Linux reports kibibytes)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    """Peak resident memory of this process plus the private memory of manifold3d's child.
+
+    An upper bound on the combined peak (the two need not coincide).  Linux
+    reports ru_maxrss in kibibytes.
+    """
+    from .validate import CHILD_PRIVATE_BYTES
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 + CHILD_PRIVATE_BYTES[0]

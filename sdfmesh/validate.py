@@ -52,9 +52,10 @@ class MeshCheck:
 
 def _half_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and end vertex of every half-edge, in the order (face, corner)."""
-    start = faces.ravel()
-    end = faces[:, [1, 2, 0]].ravel()
-    return start, end
+    end = np.empty_like(faces)
+    end[:, :2] = faces[:, 1:]
+    end[:, 2] = faces[:, 0]
+    return faces.ravel(), end.ravel()
 
 
 @dataclass
@@ -64,34 +65,43 @@ class _Edges:
     nonmanifold: int
     misoriented: int
     twin: np.ndarray | None  # twin half-edge of each half-edge, when every edge has exactly two
+    adjacency: object  # the vertex adjacency as a scipy CSR matrix
 
 
 def _edge_topology(start: np.ndarray, end: np.ndarray, n_vertices: int) -> _Edges:
-    """Edges from one sort of the undirected edge keys.
+    """Edge counts and twins from a sparse matrix of half-edges.
 
-    On a closed edge-manifold mesh the sorted keys come in equal pairs, and each
-    pair is an edge's two half-edges; only when that fails are the slower
+    A[a, b] holds the id (+1) of the half-edge a -> b.  SciPy builds it with a
+    counting sort, several times faster than sorting edge keys.  On a closed,
+    consistently oriented edge-manifold mesh, A and its transpose have the same
+    pattern with one half-edge per entry, and then the aligned data arrays pair
+    every half-edge with its twin.  Only when that fails are the slower
     diagnostic counts made.
     """
-    key = np.minimum(start, end) * n_vertices + np.maximum(start, end)
-    order = np.argsort(key)
-    sk = key[order]
-    n = len(sk)
-    paired = n % 2 == 0 and np.array_equal(sk[0::2], sk[1::2]) and (
-        n < 4 or not np.any(sk[2::2] == sk[1:-1:2]))
-    if paired:
-        a, b = order[0::2], order[1::2]
-        misoriented = int(np.sum(start[a] == start[b]))
-        twin = None
-        if misoriented == 0:
-            twin = np.empty(n, dtype=np.int64)
-            twin[a], twin[b] = b, a
-        return _Edges(n // 2, 0, 0, misoriented, twin)
-    run_starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]])
-    counts = np.diff(np.r_[run_starts, n])
-    _, dcounts = np.unique(start * n_vertices + end, return_counts=True)
+    from scipy import sparse
+
+    n = len(start)
+    index_type = np.int32 if n < 2 ** 31 - 1 else np.int64
+    ids = np.arange(1, n + 1, dtype=index_type)
+    a = sparse.csr_matrix((ids, (start, end)), shape=(n_vertices, n_vertices))  # sums duplicates
+    a.sort_indices()
+    at = a.T.tocsr()
+    at.sort_indices()
+    if (a.nnz == n and at.nnz == n and np.array_equal(a.indptr, at.indptr)
+            and np.array_equal(a.indices, at.indices)):
+        twin = np.empty(n, dtype=index_type)
+        twin[a.data - 1] = at.data - 1
+        return _Edges(n // 2, 0, 0, 0, twin, a)
+    return _diagnose_edges(start, end, n_vertices, a)
+
+
+def _diagnose_edges(start, end, n_vertices, adjacency) -> _Edges:
+    lo = np.minimum(start, end).astype(np.int64)
+    hi = np.maximum(start, end).astype(np.int64)
+    _, counts = np.unique(lo * n_vertices + hi, return_counts=True)
+    _, dcounts = np.unique(start.astype(np.int64) * n_vertices + end, return_counts=True)
     return _Edges(len(counts), int(np.sum(counts == 1)), int(np.sum(counts > 2)),
-                  int(np.sum(dcounts > 1)), None)
+                  int(np.sum(dcounts > 1)), None, adjacency)
 
 
 def _fans_per_vertex(twin: np.ndarray, start: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -104,9 +114,9 @@ def _fans_per_vertex(twin: np.ndarray, start: np.ndarray, n_vertices: int) -> np
     smallest corner with pointer doubling: a few vectorised passes.
     """
     n = len(start)
-    index = np.arange(n, dtype=np.int32)  # int32 halves the memory traffic of the gathers
-    corner = np.tile(np.array([2, -1, -1], dtype=np.int32), n // 3)  # to the previous corner
-    nxt = twin.astype(np.int32)[index + corner]
+    index = np.arange(n, dtype=twin.dtype)
+    to_previous = np.tile(np.array([2, -1, -1], dtype=twin.dtype), n // 3)
+    nxt = twin[index + to_previous]
     label = index
     step = nxt
     doublings = 0
@@ -120,20 +130,18 @@ def _fans_per_vertex(twin: np.ndarray, start: np.ndarray, n_vertices: int) -> np
     return np.bincount(start[leaders], minlength=n_vertices)
 
 
-def _components(faces: np.ndarray, n_vertices: int) -> int:
-    from scipy.sparse import coo_matrix
+def _components(adjacency, symmetric: bool, n_used: int) -> int:
+    """Connected parts, from the vertex adjacency; unused vertices are isolated nodes."""
     from scipy.sparse.csgraph import connected_components
 
-    a = faces[:, [0, 1, 2]].ravel()
-    b = faces[:, [1, 2, 0]].ravel()
-    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n_vertices, n_vertices))
-    count, labels = connected_components(graph, directed=False)
-    used = np.zeros(n_vertices, dtype=bool)
-    used[faces.ravel()] = True
-    return int(len(np.unique(labels[used])))
+    if symmetric:  # strong components of a symmetric pattern are the components, and faster
+        count, _ = connected_components(adjacency, directed=True, connection="strong")
+    else:
+        count, _ = connected_components(adjacency, directed=False)
+    return int(count - (adjacency.shape[0] - n_used))
 
 
-def _manifold3d(verts, faces):
+def _manifold3d(verts, faces, with_memory=False):
     import manifold3d
 
     mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(verts, dtype=np.float32),
@@ -141,65 +149,132 @@ def _manifold3d(verts, faces):
     solid = manifold3d.Manifold(mesh)
     status = solid.status()
     name = getattr(status, "name", str(status)).split(".")[-1]
-    return name, solid.num_tri(), solid.volume()
+    result = (name, solid.num_tri(), solid.volume())
+    return (*result, private_bytes()) if with_memory else result  # measured while it is alive
+
+
+class _Manifold3dJob:
+    """manifold3d in a forked child process, so it runs beside the NumPy checks.
+
+    manifold3d holds the GIL for its whole (long) constructor, so a thread would
+    not overlap; a forked child shares the arrays copy-on-write and uses the
+    second core.  Where fork is unavailable it runs in this process.
+    """
+
+    def __init__(self, verts, faces):
+        import multiprocessing as mp
+
+        self._result = None
+        try:
+            ctx = mp.get_context("fork")
+        except ValueError:
+            self._result = _manifold3d(verts, faces)
+            return
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_manifold3d_child, args=(verts, faces, send), daemon=True)
+        self._proc.start()
+        send.close()
+
+    def result(self):
+        if self._result is None:
+            try:
+                *self._result, private = self._recv.recv()
+                CHILD_PRIVATE_BYTES[0] = max(CHILD_PRIVATE_BYTES[0], private)
+            except EOFError:  # the child died (out of memory, say)
+                self._result = ("child process failed", None, None)
+            self._proc.join()
+        return tuple(self._result)
+
+
+def _manifold3d_child(verts, faces, send):
+    try:
+        send.send(_manifold3d(verts, faces, with_memory=True))
+    except Exception as e:  # report, never hang the parent
+        send.send((f"error: {e}", None, None, 0))
+
+
+# Memory the manifold3d child used beyond what it shares with this process.
+CHILD_PRIVATE_BYTES = [0]
+
+
+def private_bytes() -> int:
+    """This process's private resident memory (Linux), i.e. not shared after a fork."""
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            fields = dict(line.split(":", 1) for line in f if ":" in line)
+        return sum(int(fields[k].split()[0]) * 1024 for k in ("Private_Clean", "Private_Dirty"))
+    except (OSError, KeyError, ValueError):
+        return 0
 
 
 def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True) -> MeshCheck:
     """Counts and checks for an indexed triangle mesh (verts (V, 3), faces (F, 3))."""
-    faces = np.asarray(faces, dtype=np.int64)
     verts = np.asarray(verts, dtype=np.float64)
+    faces = np.asarray(faces)
+    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64, copy=False)
     nv = len(verts)
+    job = _Manifold3dJob(verts, faces) if use_manifold3d and len(faces) else None
+
     start, end = _half_edges(faces)
     edges = _edge_topology(start, end, nv)
-    boundary, nonmanifold, misoriented = edges.boundary, edges.nonmanifold, edges.misoriented
+    volume, areas = _volume_and_areas(verts, faces)
+    degenerate = int(np.sum(areas <= 0))
+    n_used = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=nv)))
+    pinch = 0
+    if edges.twin is not None:
+        pinch = int(np.sum(_fans_per_vertex(edges.twin, start, nv) > 1))
+    del start, end
+    components = _components(edges.adjacency, edges.twin is not None, n_used) if len(faces) else 0
+    chi = int(n_used - edges.count + len(faces))
+    closed_manifold = edges.twin is not None and pinch == 0
+    genus = (2 * components - chi) // 2 if closed_manifold else None
 
+    problems = _problems(edges, pinch, degenerate, closed_manifold, volume)
+    status, m_tris, m_vol = "skipped", None, None
+    if job is not None:
+        status, m_tris, m_vol = job.result()
+        problems += _manifold3d_problems(status, m_tris, m_vol, len(faces), volume)
+
+    return MeshCheck(
+        triangles=int(len(faces)), vertices=n_used, edges=edges.count,
+        boundary_edges=edges.boundary, nonmanifold_edges=edges.nonmanifold,
+        misoriented_edges=edges.misoriented, pinch_vertices=pinch,
+        degenerate_triangles=degenerate, components=components, euler_characteristic=chi,
+        genus=genus, volume=volume, area=float(areas.sum()), manifold3d_status=status,
+        manifold3d_triangles=m_tris, manifold3d_volume=m_vol, problems=problems)
+
+
+def _volume_and_areas(verts, faces):
     a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
     u, w = b - a, c - a
     cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1], u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
                       u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)  # np.cross is 3x slower
-    areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
-    degenerate = int(np.sum(areas <= 0) + np.sum((faces[:, 0] == faces[:, 1]) |
-                                                 (faces[:, 1] == faces[:, 2]) |
-                                                 (faces[:, 0] == faces[:, 2])))
-    volume = float(np.sum(np.einsum("ij,ij->i", a, cross)) / 6.0)
+    volume = float(np.einsum("ij,ij->", a, cross) / 6.0)
+    return volume, 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
 
-    n_used = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=nv)))
-    pinch = 0
-    if edges.twin is not None and len(faces):
-        pinch = int(np.sum(_fans_per_vertex(edges.twin, start, nv) > 1))
-    components = _components(faces, nv) if len(faces) else 0
-    chi = int(n_used - edges.count + len(faces))
-    closed_manifold = boundary == 0 and nonmanifold == 0 and misoriented == 0 and pinch == 0
-    genus = (2 * components - chi) // 2 if closed_manifold else None
 
+def _problems(edges, pinch, degenerate, closed_manifold, volume) -> list[str]:
     problems = []
-    if boundary:
-        problems.append(f"{boundary} boundary edges (the mesh has holes)")
-    if nonmanifold:
-        problems.append(f"{nonmanifold} edges shared by more than two triangles")
-    if misoriented:
-        problems.append(f"{misoriented} edges whose triangles disagree on orientation")
+    if edges.boundary:
+        problems.append(f"{edges.boundary} boundary edges (the mesh has holes)")
+    if edges.nonmanifold:
+        problems.append(f"{edges.nonmanifold} edges shared by more than two triangles")
+    if edges.misoriented:
+        problems.append(f"{edges.misoriented} edges whose triangles disagree on orientation")
     if pinch:
         problems.append(f"{pinch} pinch vertices (parts touching at a single point)")
     if degenerate:
         problems.append(f"{degenerate} zero-area triangles")
     if closed_manifold and volume <= 0:
         problems.append(f"the volume is {volume:.6g}: faces point inward")
+    return problems
 
-    status, m_tris, m_vol = "skipped", None, None
-    if use_manifold3d and len(faces):
-        status, m_tris, m_vol = _manifold3d(verts, faces)
-        if status != "NoError":
-            problems.append(f"manifold3d rejects the mesh: {status}")
-        elif m_tris != len(faces):
-            problems.append(f"manifold3d kept {m_tris} of {len(faces)} triangles")
-        elif abs(m_vol - volume) > 1e-4 * max(abs(volume), 1e-12):
-            problems.append(f"manifold3d's volume {m_vol:.6g} differs from {volume:.6g}")
 
-    return MeshCheck(
-        triangles=int(len(faces)), vertices=n_used, edges=edges.count,
-        boundary_edges=boundary, nonmanifold_edges=nonmanifold, misoriented_edges=misoriented,
-        pinch_vertices=pinch, degenerate_triangles=degenerate, components=components,
-        euler_characteristic=chi, genus=genus, volume=volume, area=float(areas.sum()),
-        manifold3d_status=status, manifold3d_triangles=m_tris, manifold3d_volume=m_vol,
-        problems=problems)
+def _manifold3d_problems(status, m_tris, m_vol, triangles, volume) -> list[str]:
+    if status != "NoError":
+        return [f"manifold3d rejects the mesh: {status}"]
+    if m_tris != triangles:
+        return [f"manifold3d kept {m_tris} of {triangles} triangles"]
+    if abs(m_vol - volume) > 1e-4 * max(abs(volume), 1e-12):
+        return [f"manifold3d's volume {m_vol:.6g} differs from {volume:.6g}"]
+    return []

@@ -1,0 +1,226 @@
+"""The pinhole camera shared by the sphere tracer and the mesh rasterizer.
+
+Conventions (both renderers must follow them to agree to the pixel):
+
+* The camera sits at `position` and looks at `target`; `up` picks the roll (it
+  need not be perpendicular to the view direction, only not parallel to it).
+* `fov` is the *vertical* field of view in degrees, across the full image height.
+* Image row 0 is the top of the picture, column 0 its left edge; world `up`
+  points to the top of the image.
+* Pixel (row i, col j) covers the square [j, j+1) x [i, i+1) in pixel
+  coordinates (x to the right, y down).  Its ray leaves `position` and passes
+  through the pixel's centre (j + 0.5, i + 0.5).  In normalised device
+  coordinates that is
+
+      ndc_x = 2 (j + 0.5) / width - 1        (-1 left edge, +1 right edge)
+      ndc_y = 1 - 2 (i + 0.5) / height       (+1 top edge, -1 bottom edge)
+      direction = normalise(forward + ndc_x * tan(fov/2) * aspect * right
+                                    + ndc_y * tan(fov/2) * up_ortho)
+
+  with aspect = width / height, `right` = forward x up and `up_ortho` the part
+  of `up` perpendicular to `forward`.
+* `project` is the exact inverse: a point on pixel (i, j)'s centre ray projects
+  to (x, y) = (j + 0.5, i + 0.5).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .errors import SceneError
+
+DEFAULT_WIDTH = 800
+DEFAULT_HEIGHT = 600
+DEFAULT_FOV = 45.0
+# Seen from the front-right and above, like a product shot.
+DEFAULT_VIEW_DIRECTION = (0.55, 0.45, 0.7)
+# An unbounded side of the scene (a half-space) is framed as if it ended this far out.
+UNBOUNDED_HALF_SIZE = 2.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    position: tuple[float, float, float]
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    fov: float = DEFAULT_FOV
+    width: int = DEFAULT_WIDTH
+    height: int = DEFAULT_HEIGHT
+
+    def __post_init__(self):
+        for name in ("position", "target", "up"):
+            object.__setattr__(self, name, check_vec3(getattr(self, name), f"camera.{name}"))
+        fov = check_number(self.fov, "camera.fov")
+        if not 0 < fov < 180:
+            raise SceneError("camera.fov", f"must be between 0 and 180 degrees, got {_num(fov)}")
+        object.__setattr__(self, "fov", fov)
+        for name in ("width", "height"):
+            object.__setattr__(self, name, check_count(getattr(self, name), f"camera.{name}"))
+        forward = np.subtract(self.target, self.position)
+        if np.linalg.norm(forward) == 0:
+            raise SceneError("camera.target", f"must differ from the camera position, both are "
+                             f"{list(self.position)}")
+        if np.linalg.norm(np.cross(forward, self.up)) <= 1e-9 * np.linalg.norm(forward) * \
+                np.linalg.norm(self.up):
+            raise SceneError("camera.up", f"must not be parallel to the view direction, got "
+                             f"{list(self.up)}")
+
+    # -- the model ---------------------------------------------------------------
+    @property
+    def aspect(self) -> float:
+        return self.width / self.height
+
+    @property
+    def tan_half_fov(self) -> float:
+        return math.tan(math.radians(self.fov) / 2)
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Orthonormal (right, up, forward), right-handed: right = forward x up."""
+        forward = np.subtract(self.target, self.position).astype(float)
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, self.up)
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        return right, up, forward
+
+    def image_plane(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(forward, right_step, up_step): direction = forward + ndc_x*right_step + ndc_y*up_step."""
+        right, up, forward = self.basis()
+        t = self.tan_half_fov
+        return forward, right * (t * self.aspect), up * t
+
+    def pixel_ndc(self, supersample: int = 1):
+        """NDC (x, y) of every pixel's sample points, shape (H, W, n*n) each.
+
+        With supersample n the samples are the centres of an n x n grid of
+        sub-pixels; n = 1 gives the pixel centre.
+        """
+        n = supersample
+        sub = (np.arange(n) + 0.5) / n
+        j = np.arange(self.width)[:, None] + sub[None, :]   # (W, n) pixel x
+        i = np.arange(self.height)[:, None] + sub[None, :]  # (H, n) pixel y
+        x = 2 * j / self.width - 1
+        y = 1 - 2 * i / self.height
+        ndc_x = np.broadcast_to(x[None, :, None, :], (self.height, self.width, n, n))
+        ndc_y = np.broadcast_to(y[:, None, :, None], (self.height, self.width, n, n))
+        return (ndc_x.reshape(self.height, self.width, n * n),
+                ndc_y.reshape(self.height, self.width, n * n))
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Float64 origins and unit directions of the pixel-centre rays, each (H, W, 3)."""
+        forward, right_step, up_step = self.image_plane()
+        x, y = self.pixel_ndc(1)
+        d = forward + x[..., 0, None] * right_step + y[..., 0, None] * up_step
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        o = np.broadcast_to(np.asarray(self.position, dtype=float), d.shape)
+        return o, d
+
+    def project(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N, 2) as (x right, y down) and view depth (N,) of points (N, 3).
+
+        View depth is the distance along the view direction (not along the ray);
+        points behind the camera have depth <= 0 and their (x, y) mean nothing.
+        """
+        right, up, forward = self.basis()
+        rel = np.asarray(points, dtype=float).reshape(-1, 3) - np.asarray(self.position)
+        depth = rel @ forward
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ndc_x = (rel @ right) / (depth * self.tan_half_fov * self.aspect)
+            ndc_y = (rel @ up) / (depth * self.tan_half_fov)
+        x = (ndc_x + 1) * self.width / 2
+        y = (1 - ndc_y) * self.height / 2
+        return np.stack([x, y], axis=1), depth
+
+    # -- changes -----------------------------------------------------------------
+    def orbit(self, degrees: float) -> Camera:
+        """The camera turned about the axis through `target` along `up` (a turntable)."""
+        from .nodes import rotation_matrix
+
+        rel = np.subtract(self.position, self.target)
+        turned = rotation_matrix(self.up, degrees) @ rel
+        return replace(self, position=tuple(float(v) for v in np.add(self.target, turned)))
+
+
+def finite_bounds(lo, hi, half: float = UNBOUNDED_HALF_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """The box with infinite sides replaced: a half-space ends `2*half` past its finite side,
+    an axis unbounded both ways spans [-half, half]."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+    new_lo = np.where(fin_lo, lo, np.where(fin_hi, hi - 2 * half, -half))
+    new_hi = np.where(fin_hi, hi, np.where(fin_lo, lo + 2 * half, half))
+    return new_lo, new_hi
+
+
+def frame_bounds(lo, hi, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT,
+                 fov: float = DEFAULT_FOV, direction=DEFAULT_VIEW_DIRECTION,
+                 up=(0.0, 1.0, 0.0), target=None, position=None) -> Camera:
+    """A camera that sees the whole box (lo, hi): its bounding sphere fits the narrower field of view.
+
+    `direction` points from the box centre toward the camera; an explicit
+    `target` or `position` is kept and the other is chosen to frame the box.
+    """
+    lo, hi = finite_bounds(lo, hi)
+    centre = (lo + hi) / 2
+    radius = float(np.linalg.norm(hi - lo) / 2) or 1.0
+    half_v = math.radians(fov) / 2
+    half_h = math.atan(math.tan(half_v) * width / height)
+    distance = 1.05 * radius / math.sin(min(half_v, half_h))  # a 5% margin around the sphere
+    target = centre if target is None else np.asarray(target, dtype=float)
+    if position is None:
+        d = np.asarray(direction, dtype=float)
+        position = target + d / np.linalg.norm(d) * distance
+    return Camera(position=tuple(map(float, position)), target=tuple(map(float, target)),
+                  up=tuple(map(float, up)), fov=fov, width=width, height=height)
+
+
+# -- validation shared with the render settings ---------------------------------------
+def _num(v) -> str:
+    return str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
+
+
+def _show(value) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, tuple):
+        return str(list(value))
+    if isinstance(value, np.ndarray):
+        return str(value.tolist())
+    return str(value)
+
+
+def is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def check_number(value, name: str, error=SceneError) -> float:
+    if not is_number(value) or not math.isfinite(float(value)):
+        raise error(name, f"must be a finite number, got {_show(value)}")
+    return float(value)
+
+
+def check_count(value, name: str, low: int = 1, high: int | None = None, error=SceneError) -> int:
+    whole = is_number(value) and float(value).is_integer() if is_number(value) else False
+    if not whole:
+        raise error(name, f"must be a whole number, got {_show(value)}")
+    value = int(value)
+    if value < low:
+        raise error(name, f"must be >= {low}, got {value}")
+    if high is not None and value > high:
+        raise error(name, f"must be <= {high}, got {value}")
+    return value
+
+
+def check_vec3(value, name: str, error=SceneError) -> tuple[float, float, float]:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if (not isinstance(value, (list, tuple)) or len(value) != 3
+            or not all(is_number(v) and math.isfinite(float(v)) for v in value)):
+        raise error(name, f"must be a list of 3 numbers, got {_show(value)}")
+    return tuple(float(v) for v in value)

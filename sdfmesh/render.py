@@ -1,0 +1,511 @@
+"""Sphere-traced previews of a scene: an image, its depth and normals, or an animation.
+
+    import sdfmesh
+    from sdfmesh.render import render, RenderSettings, write_png
+    result = render(sdfmesh.load_scene("examples/menger.toml"),
+                    settings=RenderSettings(shadows="soft", ao=True))
+    write_png("menger.png", result.rgb)
+
+The tracer (kernels/render.cl) steps each ray by d / L with the scene's
+Lipschitz bound L, so a shape with L > 1 (fBM, warps) is never stepped through.
+A ray is a hit when d < max(hit_tolerance * t, MIN_TOLERANCE) at distance t;
+rays that use up `max_steps` are counted apart from rays that miss.  A camera
+inside the solid is reported, and the solid around it is cut away (each ray
+first marches out of it) rather than drawn as a wall that fills the picture.
+
+Colours are linear RGB in [0, 1]; images are written as 8-bit sRGB.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time as clock
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .camera import (Camera, _show, check_count, check_number, check_vec3, finite_bounds,
+                     frame_bounds)
+from .codegen import generate
+from .errors import SceneError, UsageError
+from .export import atomic_write, check_output_path
+from .kernels import read_kernel
+from .meshing import default_memory_budget, format_bytes
+from .nodes import Node
+from .runtime import Runtime, default_runtime
+from .scene import Scene
+
+SHADOW_MODES = ("none", "hard", "soft")
+IMAGE_FORMATS = {".png": "png", ".gif": "gif"}
+MAX_SIDE = 32768            # pixels along either side
+MIN_TOLERANCE_SCALE = 1e-5  # the absolute hit tolerance near the camera, times the scene size
+TILE = 4                    # a work-item traces a TILE x TILE block of pixels (16 lanes)
+MAX_LIGHTS = 16
+# Bytes per pixel of one render: rgb 3, depth 4, normals 12, status 1.
+BYTES_PER_PIXEL = 20
+
+
+# -- validation (names each field as render.<field>) -------------------------------------
+def _number_at_least(low, open_=False, high=None):
+    def check(value, path):
+        v = check_number(value, path)
+        if (v <= low) if open_ else (v < low):
+            raise SceneError(path, f"must be {'>' if open_ else '>='} {low:g}, got {_show(value)}")
+        if high is not None and v > high:
+            raise SceneError(path, f"must be <= {high:g}, got {_show(value)}")
+        return v
+    return check
+
+
+def _optional(check):
+    return lambda value, path: None if value is None else check(value, path)
+
+
+def _whole(low, high):
+    return lambda value, path: check_count(value, path, low=low, high=high)
+
+
+def _boolean(value, path):
+    if not isinstance(value, (bool, np.bool_)):
+        raise SceneError(path, f"must be true or false, got {_show(value)}")
+    return bool(value)
+
+
+def _colour(value, path):
+    c = check_vec3(value, path)
+    if not all(0 <= v <= 1 for v in c):
+        raise SceneError(path, f"each component must be in [0, 1], got {list(c)}")
+    return c
+
+
+def _shadow_mode(value, path):
+    if isinstance(value, bool):  # `shadows = true` in a scene file means hard shadows
+        return "hard" if value else "none"
+    if value not in SHADOW_MODES:
+        raise SceneError(path, f"must be one of {', '.join(SHADOW_MODES)}, got {_show(value)}")
+    return value
+
+
+def _lights(value, path):
+    if isinstance(value, (Light, dict)) or not isinstance(value, (list, tuple)):
+        raise SceneError(path, f"must be a list of lights, got {_show(value)}")
+    if len(value) > MAX_LIGHTS:
+        raise SceneError(path, f"at most {MAX_LIGHTS} lights, got {len(value)}")
+    out = []
+    for i, item in enumerate(value):
+        where = f"{path}[{i}]"
+        if isinstance(item, Light):
+            out.append(item)
+        elif isinstance(item, dict):
+            out.append(_light_from_table(item, where))
+        else:
+            raise SceneError(where, f"must be a light table, got {_show(item)}")
+    return tuple(out)
+
+
+def _light_from_table(table: dict, path: str) -> Light:
+    known = {f.name for f in fields(Light)}
+    for key in table:
+        if key not in known:
+            raise SceneError(f"{path}.{key}", f"unknown light setting (known: {', '.join(sorted(known))})")
+    probe = Light.__new__(Light)  # validate with this light's path before building it
+    for f in fields(Light):
+        object.__setattr__(probe, f.name, table.get(f.name, f.default))
+    _validate_light(probe, path)
+    return Light(**{f.name: getattr(probe, f.name) for f in fields(Light)})
+
+
+def _validate_light(light: Light, path: str):
+    if (light.direction is None) == (light.position is None):
+        raise SceneError(path, "needs exactly one of `direction` (toward the light) or `position`")
+    if light.direction is not None:
+        d = check_vec3(light.direction, f"{path}.direction")
+        if not any(d):
+            raise SceneError(f"{path}.direction", "must not be zero, got [0, 0, 0]")
+        object.__setattr__(light, "direction", d)
+    else:
+        object.__setattr__(light, "position", check_vec3(light.position, f"{path}.position"))
+    object.__setattr__(light, "color", _colour(light.color, f"{path}.color"))
+    object.__setattr__(light, "intensity", _number_at_least(0)(light.intensity, f"{path}.intensity"))
+    object.__setattr__(light, "shadows", _boolean(light.shadows, f"{path}.shadows"))
+
+
+def _finite_vec3(value, path):
+    return check_vec3(value, path)
+
+
+def _rates(value, path):
+    r = check_vec3(value, path)
+    if min(r) < 0:
+        raise SceneError(path, f"each rate must be >= 0, got {list(r)}")
+    return r
+
+
+# -- settings -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Light:
+    """A light toward `direction` (a sun, from the scene toward it) or at `position`.
+
+    Its colour is `color * intensity`; `shadows=False` makes it a fill light that
+    casts none (and costs no shadow rays).  Point lights do not fall off with distance.
+    """
+
+    direction: tuple[float, float, float] | None = None
+    position: tuple[float, float, float] | None = None
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    intensity: float = 1.0
+    shadows: bool = True
+
+    def __post_init__(self):
+        _validate_light(self, "light")
+
+
+DEFAULT_LIGHTS = (
+    Light(direction=(0.45, 1.0, 0.3), color=(1.0, 0.96, 0.9), intensity=1.0),
+    Light(direction=(-0.6, 0.25, -0.45), color=(0.6, 0.7, 1.0), intensity=0.25, shadows=False),
+)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Everything but the camera.  Validated on construction: a bad value raises
+    SceneError naming `render.<field>` (the same names as the scene's [render] table)."""
+
+    lights: tuple[Light, ...] = DEFAULT_LIGHTS
+    ambient: float = 0.12          # Phong terms
+    diffuse: float = 0.85
+    specular: float = 0.25
+    shininess: float = 32.0
+    color: tuple[float, float, float] = (0.72, 0.52, 0.34)  # used when `time` is None
+    background: tuple[float, float, float] = (0.06, 0.07, 0.09)
+    shadows: str = "hard"          # none | hard | soft
+    softness: float = 12.0         # k of the soft shadow: larger is sharper
+    reflection_depth: int = 0      # bounces
+    reflectivity: float = 0.3      # each surface reflects this share of what reaches it
+    ao: bool = False               # ambient occlusion
+    ao_strength: float = 1.0
+    ao_distance: float | None = None   # None: 5% of the scene's bounding radius
+    texture: float = 0.0           # strength of the fBM texture on the lighting, 0 = off
+    texture_frequency: float = 3.0
+    texture_octaves: int = 4
+    texture_hurst: float = 1.0
+    texture_seed: int = 0
+    time: float | None = None      # colour over time; None: a fixed `color`
+    color_rates: tuple[float, float, float] = (0.9, 1.3, 1.7)   # radians per unit of time
+    color_phases: tuple[float, float, float] = (2.2, 1.6, 0.9)
+    supersample: int = 1           # n: n x n samples per pixel
+    max_steps: int = 256
+    hit_tolerance: float | None = None  # relative to distance; None: half a pixel
+    max_distance: float | None = None   # None: from the camera and the scene bounds
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = _CHECKS[f.name](getattr(self, f.name), f"render.{f.name}")
+            object.__setattr__(self, f.name, value)
+
+    def base_color(self) -> tuple[float, float, float]:
+        return self.color if self.time is None else time_color(self.time, self.color_rates,
+                                                                self.color_phases)
+
+
+def time_color(t: float, rates, phases) -> tuple[float, float, float]:
+    """Each RGB coefficient rises from 0 to 1 and falls back, smoothly, at its own rate."""
+    return tuple(float(0.5 - 0.5 * math.cos(r * t + p)) for r, p in zip(rates, phases))
+
+
+_CHECKS = {
+    "lights": _lights,
+    "ambient": _number_at_least(0),
+    "diffuse": _number_at_least(0),
+    "specular": _number_at_least(0),
+    "shininess": _number_at_least(1, high=10000),
+    "color": _colour,
+    "background": _colour,
+    "shadows": _shadow_mode,
+    "softness": _number_at_least(0, open_=True),
+    "reflection_depth": _whole(0, 8),
+    "reflectivity": _number_at_least(0, high=1),
+    "ao": _boolean,
+    "ao_strength": _number_at_least(0),
+    "ao_distance": _optional(_number_at_least(0, open_=True)),
+    "texture": _number_at_least(0, high=1),
+    "texture_frequency": _number_at_least(0, open_=True),
+    "texture_octaves": _whole(1, 12),
+    "texture_hurst": _number_at_least(0, open_=True, high=2),
+    "texture_seed": _whole(0, 2 ** 24 - 1),
+    "time": _optional(lambda v, p: check_number(v, p)),
+    "color_rates": _rates,
+    "color_phases": _finite_vec3,
+    "supersample": _whole(1, 8),
+    "max_steps": _whole(1, 100000),
+    "hit_tolerance": _optional(_number_at_least(1e-6, high=0.1)),
+    "max_distance": _optional(_number_at_least(0, open_=True)),
+}
+
+
+# -- the [render] table: camera keys and settings ----------------------------------------
+CAMERA_KEYS = {"camera": "position", "target": "target", "up": "up", "fov": "fov",
+               "width": "width", "height": "height"}
+
+
+def view_from_table(table: dict) -> dict:
+    """The camera keys of a [render] table, validated: {"position": ..., "fov": ...}."""
+    view = {}
+    for key, name in CAMERA_KEYS.items():
+        if key not in table:
+            continue
+        path, value = f"render.{key}", table[key]
+        if name in ("position", "target", "up"):
+            view[name] = check_vec3(value, path)
+        elif name == "fov":
+            fov = check_number(value, path)
+            if not 0 < fov < 180:
+                raise SceneError(path, f"must be between 0 and 180 degrees, got {_show(value)}")
+            view[name] = fov
+        else:
+            view[name] = check_count(value, path, high=MAX_SIDE)
+    return view
+
+
+def settings_from_table(table: dict) -> RenderSettings:
+    """The render settings of a [render] table; unknown keys are refused by name."""
+    known = set(CAMERA_KEYS) | {f.name for f in fields(RenderSettings)}
+    for key in table:
+        if key not in known:
+            raise SceneError(f"render.{key}", f"unknown setting (known: {', '.join(sorted(known))})")
+    return RenderSettings(**{k: v for k, v in table.items() if k not in CAMERA_KEYS})
+
+
+def make_camera(root: Node, view: dict | None = None) -> Camera:
+    """A camera from explicit view values; what is missing frames the scene's bounds."""
+    view = dict(view or {})
+    width = view.pop("width", None) or 800
+    height = view.pop("height", None) or 600
+    fov = view.pop("fov", None) or 45.0
+    up = view.pop("up", None) or (0.0, 1.0, 0.0)
+    lo, hi = root.bounds()
+    position, target = view.pop("position", None), view.pop("target", None)
+    if position is not None and target is None:
+        flo, fhi = finite_bounds(lo, hi)
+        target = tuple((flo + fhi) / 2)
+        if np.allclose(target, position):
+            target = tuple(np.asarray(position) - (0.0, 0.0, 1.0))
+    if view:
+        raise UsageError(f"unknown camera values: {', '.join(view)}")
+    try:
+        return frame_bounds(lo, hi, width, height, fov, up=up, target=target, position=position)
+    except SceneError as e:  # name the scene's key, not the camera's field
+        key = {"camera.position": "render.camera"}.get(e.path, e.path.replace("camera.", "render."))
+        raise SceneError(key, e.message) from None
+
+
+# -- results -----------------------------------------------------------------------------
+@dataclass
+class RenderResult:
+    rgb: np.ndarray            # (H, W, 3) uint8, sRGB
+    depth: np.ndarray          # (H, W) float32: distance along the ray, NaN where nothing was hit
+    normals: np.ndarray        # (H, W, 3) float32 unit normals, NaN where nothing was hit
+    status: np.ndarray         # (H, W) uint8, see kernels/render.cl (ST_*)
+    camera: Camera
+    settings: RenderSettings
+    camera_inside: bool        # the camera is inside the solid (the solid around it is cut away)
+    camera_distance: float     # the SDF at the camera (float64 reference)
+    tolerance: float           # the relative hit tolerance used
+    seconds: float
+
+    @property
+    def hit(self) -> np.ndarray:
+        return (self.status & 3) == STATUS_HIT
+
+    @property
+    def hits(self) -> int:
+        return int(np.count_nonzero(self.hit))
+
+    @property
+    def out_of_steps(self) -> int:
+        return int(np.count_nonzero((self.status & 3) == STATUS_OUT_OF_STEPS))
+
+    @property
+    def misses(self) -> int:
+        return int(np.count_nonzero((self.status & 3) == STATUS_MISS))
+
+
+STATUS_MISS, STATUS_HIT, STATUS_OUT_OF_STEPS, STATUS_STARTED_INSIDE = 0, 1, 2, 4
+
+
+# -- the renderer -------------------------------------------------------------------------
+class Renderer:
+    """A scene compiled once for sphere tracing; call render() for each frame."""
+
+    def __init__(self, root: Node, runtime: Runtime | None = None):
+        self.root = root
+        self.runtime = runtime or default_runtime()
+        generated = generate(root)
+        parts = [generated.source]
+        if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
+            parts.append(read_kernel("nodes/noise.cl"))
+        parts.append(read_kernel("render.cl"))
+        self.program = self.runtime.build("\n".join(parts))
+        cl = self.runtime.cl
+        self._kernel = cl.Kernel(self.program, "render")  # fetched once: attribute access rebuilds it
+        self._params = self._input(generated.params.astype(np.float32))
+        self.lipschitz = float(root.lipschitz())
+        lo, hi = root.bounds()
+        self.bounds = (np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+        flo, fhi = finite_bounds(lo, hi)
+        self.radius = float(np.linalg.norm(fhi - flo) / 2) or 1.0
+        self.centre = (flo + fhi) / 2
+
+    def _input(self, array: np.ndarray):
+        cl = self.runtime.cl
+        return cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(array))
+
+    def render(self, camera: Camera, settings: RenderSettings | None = None) -> RenderResult:
+        settings = settings or RenderSettings()
+        check_image_memory(camera.width, camera.height)
+        start = clock.perf_counter()
+        tolerance = settings.hit_tolerance or default_tolerance(camera, settings.supersample)
+        s, i, lights = self._pack(camera, settings, tolerance)
+        h, w = camera.height, camera.width
+        out = {"rgb": np.empty((h, w, 3), np.uint8), "depth": np.empty((h, w), np.float32),
+               "normals": np.empty((h, w, 3), np.float32), "status": np.empty((h, w), np.uint8)}
+        self._run(out, s, i, lights, (-(-w // TILE), -(-h // TILE)))
+        distance = float(self.root.reference(np.asarray([camera.position], dtype=float))[0])
+        return RenderResult(camera=camera, settings=settings, tolerance=tolerance,
+                            camera_inside=bool(np.any(out["status"] & STATUS_STARTED_INSIDE)),
+                            camera_distance=distance, seconds=clock.perf_counter() - start, **out)
+
+    def _run(self, out: dict, s, i, lights, global_size):
+        cl, ctx, queue = self.runtime.cl, self.runtime.context, self.runtime.queue
+        # On a CPU device USE_HOST_PTR lets the kernel write straight into the arrays.
+        flags = cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR
+        names = ("rgb", "depth", "normals", "status")
+        bufs = [cl.Buffer(ctx, flags, hostbuf=out[n]) for n in names]
+        inputs = [self._input(s), self._input(i), self._input(lights)]
+        self._kernel.set_args(*bufs[:4], self._params, *inputs)
+        cl.enqueue_nd_range_kernel(queue, self._kernel, global_size, None)
+        for n, b in zip(names, bufs):
+            cl.enqueue_copy(queue, out[n], b)  # a no-op map on a CPU, a copy on a GPU
+        queue.finish()
+
+    def _pack(self, camera: Camera, st: RenderSettings, tolerance: float):
+        """The settings in the order kernels/render.cl reads them (S_*, I_*, lights)."""
+        forward, right, up = camera.image_plane()
+        pad = 1e-3 * self.radius  # the bounds are tight; keep the surface strictly inside
+        lo, hi = self.bounds[0] - pad, self.bounds[1] + pad
+        max_distance = st.max_distance or (
+            float(np.linalg.norm(np.subtract(camera.position, self.centre))) + 4 * self.radius)
+        ao_distance = st.ao_distance or 0.05 * self.radius
+        s = np.concatenate([
+            camera.position, forward, right, up, lo, hi,
+            [max_distance, 1.0 / self.lipschitz, tolerance, MIN_TOLERANCE_SCALE * max(1.0, self.radius),
+             st.ambient, st.diffuse, st.specular, st.shininess, st.softness, st.reflectivity,
+             st.ao_strength, ao_distance, st.texture, st.texture_frequency, 2.0 ** -st.texture_hurst],
+            st.base_color(), st.background]).astype(np.float32)
+        i = np.array([camera.width, camera.height, st.max_steps, SHADOW_MODES.index(st.shadows),
+                      st.reflection_depth, int(st.ao), st.texture_octaves if st.texture > 0 else 0,
+                      st.texture_seed, st.supersample, len(st.lights)], dtype=np.int32)
+        lights = np.zeros((max(1, len(st.lights)), 8), dtype=np.float32)  # no empty buffer
+        for row, light in zip(lights, st.lights):
+            row[0] = 0 if light.direction is not None else 1
+            row[1:4] = light.direction if light.direction is not None else light.position
+            row[4:7] = np.asarray(light.color) * light.intensity
+            row[7] = 1 if light.shadows else 0
+        return s, i, lights.ravel()
+
+
+def default_tolerance(camera: Camera, supersample: int = 1) -> float:
+    """Half the angle a (sub-)pixel subtends: a hit is closer than half a pixel's footprint."""
+    return 0.5 * 2 * camera.tan_half_fov / camera.height / supersample
+
+
+def check_image_memory(width: int, height: int, frames: int = 1, budget: int | None = None,
+                       per_frame_pixel: int = 0):
+    """Refuse an image (or animation) that would not fit in memory, before allocating it."""
+    for name, side in (("width", width), ("height", height)):
+        if side > MAX_SIDE:
+            raise UsageError(f"--{name}: must be <= {MAX_SIDE}, got {side}")
+    need = width * height * (BYTES_PER_PIXEL + frames * per_frame_pixel)
+    budget = budget or default_memory_budget()
+    if need > budget:
+        raise UsageError(f"a {width}x{height} render{f' of {frames} frames' if frames > 1 else ''} "
+                         f"needs about {format_bytes(need)}, more than the memory budget of "
+                         f"{format_bytes(budget)}; use a smaller --width/--height or fewer --frames")
+    return need
+
+
+def _as_scene(scene_or_node) -> Scene:
+    if isinstance(scene_or_node, Scene):
+        return scene_or_node
+    if isinstance(scene_or_node, Node):
+        return Scene(root=scene_or_node)
+    raise UsageError(f"render() needs a Scene or a Node, got {type(scene_or_node).__name__}")
+
+
+def render(scene_or_node, camera: Camera | None = None, settings: RenderSettings | None = None,
+           runtime: Runtime | None = None) -> RenderResult:
+    """Render a scene (or a bare node tree).  Missing camera or settings come from the
+    scene's [render] table, then from its bounds and the defaults."""
+    scene = _as_scene(scene_or_node)
+    if settings is None:
+        settings = settings_from_table(scene.render)
+    if camera is None:
+        camera = make_camera(scene.root, view_from_table(scene.render))
+    return Renderer(scene.root, runtime).render(camera, settings)
+
+
+def turntable(renderer: Renderer, camera: Camera, settings: RenderSettings, frames: int,
+              fps: float = 12.0, orbit: bool = True) -> Iterator[RenderResult]:
+    """Frame k at time settings.time + k / fps, the camera turned 360 k / frames degrees."""
+    start = settings.time or 0.0
+    for k in range(frames):
+        cam = camera.orbit(360.0 * k / frames) if orbit else camera
+        yield renderer.render(cam, replace(settings, time=start + k / fps))
+
+
+# -- files ------------------------------------------------------------------------------
+def linear_to_srgb8(c) -> np.ndarray:
+    """The sRGB transfer of linear colour in [0, 1], rounded to 8 bits (as the kernel does)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0, 1)
+    s = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    return np.round(s * 255).astype(np.uint8)
+
+
+def write_png(path, rgb: np.ndarray) -> Path:
+    from PIL import Image
+
+    path = check_output_path(path, {".png": "png"})
+    data = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb), "RGB").save(data, format="PNG")
+    return atomic_write(path, lambda f: f.write(data.getvalue()))
+
+
+def write_npy(path, array: np.ndarray) -> Path:
+    path = check_output_path(path, {".npy": "npy"})
+    return atomic_write(path, lambda f: np.save(f, array))
+
+
+def write_gif(path, frames: list[np.ndarray], fps: float = 12.0) -> Path:
+    """An endlessly looping GIF; each frame gets its own 256-colour palette."""
+    from PIL import Image
+
+    path = check_output_path(path, {".gif": "gif"})
+    images = [Image.fromarray(np.ascontiguousarray(f), "RGB").quantize(256) for f in frames]
+    data = io.BytesIO()
+    images[0].save(data, format="GIF", save_all=True, append_images=images[1:],
+                   duration=max(20, round(1000 / fps)), loop=0)
+    return atomic_write(path, lambda f: f.write(data.getvalue()))
+
+
+def frame_paths(path, count: int) -> list[Path]:
+    """`out.png` -> out-0000.png, out-0001.png, ..."""
+    path = Path(path)
+    return [path.with_name(f"{path.stem}-{k:04d}{path.suffix}") for k in range(count)]
+
+
+def write_png_frames(path, frames: list[np.ndarray]) -> list[Path]:
+    return [write_png(p, f) for p, f in zip(frame_paths(path, len(frames)), frames)]
