@@ -31,6 +31,11 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--precision", choices=("float", "double"), help="precision of the SDF kernels")
     m.add_argument("--max-memory", help="memory budget, e.g. 1.5G (default: 70%% of what is free)")
     m.add_argument("--force", action="store_true", help="write the mesh even if it fails validation")
+    m.add_argument("--thicken", metavar="D|auto",
+                   help="grow the solid by D before meshing ('auto': 1.5 voxels), e.g. to join "
+                        "the Sierpinski tetrahedron's point-touching pieces into one printable part")
+    m.add_argument("--remove-specks", action="store_true",
+                   help="drop parts under 2 voxels of volume (sampling specks at sharp tips)")
     _common(m)
 
     i = sub.add_parser("info", help="show a scene's tree, bounds, Lipschitz bound and device")
@@ -76,8 +81,14 @@ def cmd_mesh(args) -> int:
     if args.report:
         check_output_path(args.report, formats={".json": "json"})
     progress = Progress(enabled=False if args.quiet else None)
+    thicken = None
+    if args.thicken is not None:
+        thicken = "auto" if args.thicken == "auto" else _number("--thicken", args.thicken)
     result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
-                        max_memory=budget, progress=progress)
+                        max_memory=budget, progress=progress, thicken=thicken,
+                        remove_specks=args.remove_specks)
+    for warning in result.report["warnings"]:
+        print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     check = result.check
     failed = None
     try:
@@ -98,6 +109,18 @@ def cmd_mesh(args) -> int:
               f"{r['timings']['total']:.2f} s, peak memory {format_bytes(r['peak_memory_bytes'])}"
               + (f"; report {args.report}" if args.report else ""))
     return 0
+
+
+def _number(flag: str, text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise UsageError(f"{flag}: expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise UsageError(f"{flag}: must be a finite number >= 0, got {text}")
+    return value
 
 
 def cmd_info(args) -> int:

@@ -4,9 +4,10 @@ The grid covers the scene's bounds plus PAD_CELLS cells on every side, so the
 outermost samples are outside the surface and the mesh closes.  It is shifted by
 a fraction of a cell (GRID_OFFSET) so that samples do not fall on the planes that
 fractals are built on (thirds for Menger, halves for Sierpinski); samples that
-still land within TIE_FRACTION of a cell of the surface are pushed to +TIE (the
-tie rule in kernels/sample.cl).  Together they keep vertices off grid nodes, so
-marching cubes makes no zero-area triangles and no accidental pinches.
+still land within TIE_FRACTION of a cell of the surface take the sign of the
+SDF a hair away (the tie rule in kernels/sample.cl).  Together they keep
+vertices off grid nodes, so marching cubes makes no zero-area triangles and no
+accidental pinches, and interior zeros of a distance bound stay inside.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import math
 import numpy as np
 
 from .errors import NothingToMesh, UsageError
-from .sampling import Grid
+from .sampling import TIE_SHIFT, Grid
 
 PAD_CELLS = 2
 GRID_OFFSET = 0.0517  # of a cell; irrational-looking on purpose, not 1/3^k or 1/2^k
@@ -174,3 +175,67 @@ def parse_bytes(text: str) -> int:
     if not math.isfinite(value) or value <= 0:
         raise UsageError(f"--max-memory: must be > 0, got {text!r}")
     return int(value)
+
+
+def component_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
+    """Connected parts of a mesh: their count and a label per face."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    start = faces.ravel()
+    end = np.roll(faces, -1, axis=1).ravel()
+    graph = csr_matrix((np.ones(len(start), dtype=np.int8), (start, end)),
+                       shape=(n_vertices, n_vertices))
+    count, labels = connected_components(graph, directed=False)
+    return count, labels[faces[:, 0]]
+
+
+def component_volumes(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Enclosed volume of each connected part, largest first."""
+    count, face_label = component_labels(faces, len(verts))
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    per_face = np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0
+    volumes = np.bincount(face_label, weights=per_face, minlength=count)
+    return np.sort(volumes[volumes != 0] if count else volumes)[::-1]
+
+
+def remove_small_parts(verts, faces, min_volume: float):
+    """Drop connected parts that enclose less than min_volume (sampling specks at sharp tips)."""
+    count, face_label = component_labels(faces, len(verts))
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    per_face = np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0
+    volumes = np.bincount(face_label, weights=per_face, minlength=count)
+    keep = volumes[face_label] >= min_volume
+    removed = int(np.sum(volumes < min_volume))
+    verts, faces = drop_unused_vertices(verts, faces[keep])
+    return verts, faces, removed
+
+
+def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: float = 2.0) -> int:
+    """The resolution at which `feature` spans `cells` voxels."""
+    return int(math.ceil(resolution * cells * grid.h / feature))
+
+
+def float32_sign_errors(evaluator_double, values: np.ndarray, grid: Grid, count: int = 200_000,
+                        seed: int = 0) -> tuple[int, int]:
+    """Samples whose float32 sign differs from float64's, among those nearest the surface.
+
+    float32 carries about 7 digits: deep fractal levels, or a scene far from the
+    origin, lose the sign of the distance near the surface.  This re-evaluates
+    the samples with the smallest |value| (where a sign can flip) in double
+    precision at the exact grid positions.  Returns (mismatches, checked).
+    """
+    flat = values.ravel()
+    near = np.flatnonzero(np.abs(flat) < 2 * grid.h)
+    if len(near) > count:
+        near = np.random.default_rng(seed).choice(near, count, replace=False)
+    if not len(near):
+        return 0, 0
+    index = np.stack(np.unravel_index(near, values.shape), axis=1)
+    positions = grid.position(index)
+    exact = evaluator_double.points(positions)
+    tied = np.abs(exact) < TIE_FRACTION * grid.h
+    if tied.any():  # the same tie rule as the kernel: the sign a hair away
+        shifted = evaluator_double.points(positions[tied] + np.asarray(TIE_SHIFT) * grid.h)
+        exact[tied] = np.where(shifted < 0, -1.0, 1.0)
+    return int(np.sum((flat[near] < 0) != (exact < 0))), int(len(near))

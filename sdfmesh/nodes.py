@@ -171,6 +171,12 @@ class Node:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def smallest_feature(self) -> float | None:
+        """The size of the finest detail (a fractal's smallest hole, noise's shortest
+        wavelength), or None for shapes with no fixed detail size."""
+        sizes = [s for s in (c.smallest_feature() for c in self.children) if s is not None]
+        return min(sizes) if sizes else None
+
     def emit(self, em, pt: tuple[str, str, str]) -> str:
         """Append this node's lines to the emitter; return the variable holding the distance."""
         raise NotImplementedError
@@ -626,6 +632,10 @@ class Scale(_Transform):
     def reference(self, p):
         return self.child.reference(p / self.factor) * self.factor
 
+    def smallest_feature(self):
+        f = self.child.smallest_feature()
+        return None if f is None else f * self.factor
+
     def bounds(self):
         lo, hi = self.child.bounds()
         return lo * self.factor, hi * self.factor
@@ -634,6 +644,28 @@ class Scale(_Transform):
         s = em.param(self.factor)
         q = em.point(f"{pt[0]} / {s}", f"{pt[1]} / {s}", f"{pt[2]} / {s}", self)
         return em.let(f"{self.child.emit(em, q)} * {s}", self)
+
+
+@register
+class Offset(_Transform):
+    type_name = "offset"
+    doc = "grows the child by `distance` (shrinks it when negative): child - distance"
+    params = (Param("distance", "float", REQUIRED),)
+
+    def is_exact(self):
+        # Growing an exact distance keeps it exact; shrinking loses it at edges.
+        return self.child.is_exact() and self.distance >= 0
+
+    def reference(self, p):
+        return self.child.reference(p) - self.distance
+
+    def bounds(self):
+        lo, hi = self.child.bounds()
+        grow = max(self.distance, 0.0)
+        return lo - grow, hi + grow
+
+    def emit(self, em, pt):
+        return em.let(f"{self.child.emit(em, pt)} - {em.param(self.distance)}", self)
 
 
 # --------------------------------------------------------------------------
@@ -670,6 +702,9 @@ class Menger(Node):
     def reference(self, p):
         h = self.size / 2
         return menger_reference(p / h, self.level) * h
+
+    def smallest_feature(self):
+        return self.size / 3 ** self.level  # the finest holes and the walls between them
 
     def bounds(self):
         return _box(self.size / 2)
@@ -712,6 +747,9 @@ class Sierpinski(Node):
 
     def reference(self, p):
         return sierpinski_reference(p / self.size, self.level) * self.size
+
+    def smallest_feature(self):
+        return 2 * math.sqrt(2) * self.size / 2 ** self.level  # the edge of the smallest pieces
 
     def bounds(self):
         return _box(self.size)
@@ -819,6 +857,11 @@ class Displace(Node):
     def bounds(self):
         lo, hi = self.children[0].bounds()
         return lo - self.amplitude, hi + self.amplitude
+
+    def smallest_feature(self):
+        wavelength = 1.0 / (self.frequency * 2 ** (self.octaves - 1))  # the last octave's lattice
+        child = self.children[0].smallest_feature()
+        return wavelength if child is None else min(child, wavelength)
 
     def emit(self, em, pt):
         child = self.children[0].emit(em, pt)

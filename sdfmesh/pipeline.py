@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import codegen, meshing
-from .errors import ValidationError
+from .errors import UsageError, ValidationError
 from .export import write_mesh
-from .nodes import Node
+from .nodes import Node, Offset
 from .progress import QUIET, Progress
 from .runtime import default_runtime
 from .sampling import Evaluator, Grid
@@ -62,8 +62,15 @@ def plan(scene: Scene | Node, resolution: int | None = None):
 
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
                max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
-               progress: Progress = QUIET, use_manifold3d: bool = True) -> MeshResult:
-    """Mesh a scene (or a bare node tree) on a dense grid and check the result."""
+               progress: Progress = QUIET, use_manifold3d: bool = True,
+               thicken: float | str | None = None, remove_specks: bool = False) -> MeshResult:
+    """Mesh a scene (or a bare node tree) on a dense grid and check the result.
+
+    thicken: grow the solid by this distance before meshing ("auto": 1.5 voxels),
+    so that parts touching at single points (the Sierpinski tetrahedron's) join
+    into one printable solid.  remove_specks: drop parts smaller than 2 voxels of
+    volume, which sampling leaves at sharp tips; they are counted either way.
+    """
     scene = _as_scene(scene)
     start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -71,16 +78,20 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     resolution = resolution or scene.mesh.resolution
     lo, hi = scene_bounds(scene)
     grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
+    root, thickness = _thickened(scene.root, thicken, float(np.max(hi - lo)), resolution)
+    if thickness:
+        lo, hi = lo - thickness, hi + thickness
+        grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
     meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
     t = time.perf_counter()
-    codegen.generate(scene.root)  # timed on its own; Evaluator repeats this cheap step
+    codegen.generate(root)  # timed on its own; Evaluator repeats this cheap step
     timings["codegen"] = time.perf_counter() - t
     t = time.perf_counter()
     runtime = default_runtime()
-    evaluator = Evaluator(scene.root, precision=precision, runtime=runtime)
+    evaluator = Evaluator(root, precision=precision, runtime=runtime)
     timings["build"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -93,32 +104,59 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     values = evaluator.grid(grid, tie=meshing.TIE_FRACTION * grid.h, progress=progress.update)
     timings["sample"] = time.perf_counter() - t
     meshing.check_outer_layer(values, grid)
+    warnings = _feature_warnings(root, grid, resolution)
+    sign_errors = (0, 0)
+    if precision == "float":
+        t = time.perf_counter()
+        sign_errors = meshing.float32_sign_errors(
+            Evaluator(root, precision="double", runtime=runtime), values, grid)
+        timings["precision_check"] = time.perf_counter() - t
+        if sign_errors[0]:
+            warnings.append(f"float32 gave the wrong sign at {sign_errors[0]} of {sign_errors[1]} "
+                            "samples checked near the surface; use --precision double")
 
     progress.stage("meshing")
     t = time.perf_counter()
     verts, faces = meshing.marching_cubes(values, grid)
     del values
+    speck_volume = 2 * grid.h ** 3
+    specks_removed = 0
+    if remove_specks:
+        verts, faces, specks_removed = meshing.remove_small_parts(verts, faces, speck_volume)
     timings["mesh"] = time.perf_counter() - t
 
     progress.stage("checking")
     t = time.perf_counter()
     check = check_mesh(verts, faces, use_manifold3d=use_manifold3d)
-    lipschitz = scene.root.lipschitz()
+    volumes = meshing.component_volumes(verts, faces) if check.components > 1 else np.array(
+        [check.volume])
+    specks = int(np.sum(volumes < speck_volume))
+    if specks:
+        warnings.append(f"{specks} tiny parts (under 2 voxels of volume) from sampling sharp tips; "
+                        "--remove-specks drops them")
+    lipschitz = root.lipschitz()
     vertex_error = np.abs(evaluator.points(verts)) / lipschitz / grid.h if len(verts) else np.zeros(1)
     timings["validate"] = time.perf_counter() - t
     progress.done()
     timings["total"] = time.perf_counter() - start
 
     report = {
-        **{k: v for k, v in check.as_dict().items()},
-        "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()],
+        **check.as_dict(),
+        "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None,
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
         "grid_shape": list(grid.shape),
         "voxel_size": grid.h,
         "lipschitz": lipschitz,
-        "distance_kind": scene.root.distance_kind(),
+        "distance_kind": root.distance_kind(),
         "precision": precision,
+        "float32_sign_errors": sign_errors[0],
+        "float32_samples_checked": sign_errors[1],
+        "smallest_feature": root.smallest_feature(),
+        "thicken": thickness,
+        "specks": specks,
+        "specks_removed": specks_removed,
+        "smallest_part_volume": float(volumes.min()) if len(volumes) else None,
         "evaluations": evaluator.evaluations,
         "device": runtime.info.label,
         "timings": timings,
@@ -126,10 +164,34 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "triangles_estimate": triangles,
         "peak_memory_bytes": peak_memory_bytes(),
         "max_vertex_error": float(vertex_error.max()),
+        "warnings": warnings,
         "scene": scene.source,
         "tree": scene.root.to_dict(),
     }
     return MeshResult(verts, faces, check, grid, report)
+
+
+def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Node, float]:
+    if thicken is None or thicken == 0:
+        return root, 0.0
+    if thicken == "auto":
+        # 1.5 voxels of the final grid, whose bounds grow by the distance itself:
+        # h = (extent + 2 t) / (resolution - 2 pad) with t = 1.5 h.
+        h = extent / (resolution - 2 * meshing.PAD_CELLS - 3)
+        return Offset(root, distance=1.5 * h, path="thicken"), 1.5 * h
+    distance = float(thicken)
+    if not np.isfinite(distance) or distance < 0:
+        raise UsageError(f"--thicken: must be >= 0 or 'auto', got {thicken}")
+    return Offset(root, distance=distance, path="thicken"), distance
+
+
+def _feature_warnings(root: Node, grid: Grid, resolution: int) -> list[str]:
+    feature = root.smallest_feature()
+    if feature is None or feature >= 2 * grid.h:
+        return []
+    need = meshing.resolution_for_feature(feature, grid, resolution)
+    return [f"the smallest features ({feature:.3g}) are under 2 voxels ({grid.h:.3g} each): the mesh "
+            f"stays closed but does not show them; --resolution {need} would"]
 
 
 def peak_memory_bytes() -> int:

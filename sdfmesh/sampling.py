@@ -13,6 +13,9 @@ from .nodes import Node
 from .runtime import Runtime, default_runtime
 
 LANES = 16
+# The tie rule's direction, in voxels: a hundredth of a voxel, generic enough
+# not to lie in the planes fractals are built on (axes, thirds, x+y=0, ...).
+TIE_SHIFT = (0.00577, 0.00618, 0.00532)
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,8 @@ class Evaluator:
     def grid(self, grid: Grid, tie: float = 0.0, progress=None) -> np.ndarray:
         """The SDF on a dense grid, float32 or float64 in C order (x slowest).
 
-        Values with |d| < tie are set to +tie (see kernels/sample.cl).  The grid is
+        Values with |d| < tie become +-tie, with the sign of the SDF at the sample
+        moved by TIE_SHIFT voxels (the tie rule in kernels/sample.cl).  The grid is
         filled in slabs of x so that progress can be shown; each slab is checked
         for NaN and Inf before the next one starts.
         """
@@ -84,6 +88,7 @@ class Evaluator:
         z_blocks = -(-nz // LANES)
         kernel = self._grid_kernel
         ox, oy, oz = (self.dtype(v) for v in grid.origin)
+        shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
         for start in range(0, nx, rows_per_slab):
             stop = min(nx, start + rows_per_slab)
             slab = out[start:stop]
@@ -91,7 +96,7 @@ class Evaluator:
             buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
                             hostbuf=slab)
             kernel.set_args(buf, self._params, np.int32(ny), np.int32(nz), np.int32(start),
-                            ox, oy, oz, self.dtype(grid.h), self.dtype(tie))
+                            ox, oy, oz, self.dtype(grid.h), self.dtype(tie), *shift)
             cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks), None)
             cl.enqueue_copy(self.runtime.queue, slab, buf)  # a no-op map on CPU, a copy on a GPU
             _check_finite(slab, start, grid)

@@ -27,6 +27,7 @@ def catalogue():
         "sierpinski": n.Sierpinski(level=4, size=1.0),
         "mandelbulb": n.Mandelbulb(power=8.0, iterations=6),
         "displace": n.Displace(sph, octaves=4, amplitude=0.15, frequency=2.0, hurst=0.8, seed=3),
+        "offset": n.Offset(n.Box(size=(1.0, 0.6, 0.8)), distance=0.15),
         "displace_warp": n.Displace(sph, octaves=3, amplitude=0.1, frequency=1.5, seed=9, warp=0.6),
     }
 

@@ -65,16 +65,32 @@ def test_grid_kernel_matches_points_kernel(runtime, rng):
     assert np.abs(got - want).max() < 2e-6
 
 
-def test_tie_rule_lifts_samples_off_the_surface(runtime):
+def test_tie_rule_takes_the_sign_a_hair_away(runtime):
     ev = Evaluator(n.Sphere(radius=1.0), runtime=runtime)
-    # Samples at spacing 0.5 from -1.5: x = -1, 1 lie exactly on the sphere.
+    # Samples at spacing 0.5 from -1.5: x = -1 and x = 1 lie exactly on the sphere.
     from sdfmesh.sampling import Grid
     grid = Grid(origin=np.array([-1.5, 0.0, 0.0]), h=0.5, shape=(7, 1, 1))
     raw = ev.grid(grid)
     tied = ev.grid(grid, tie=1e-3)
     assert raw[1, 0, 0] == 0 and raw[5, 0, 0] == 0
-    assert tied[1, 0, 0] == pytest.approx(1e-3) and tied[5, 0, 0] == pytest.approx(1e-3)
+    # The shift points in +x: inward at x = -1, outward at x = +1.
+    assert tied[1, 0, 0] == pytest.approx(-1e-3) and tied[5, 0, 0] == pytest.approx(1e-3)
     assert tied[3, 0, 0] == pytest.approx(-1.0)
+
+
+def test_interior_zeros_of_a_bound_stay_inside(runtime):
+    """Quilez's Menger bound is exactly 0 at some interior points on cell planes."""
+    from sdfmesh.sampling import Grid
+    from truth import menger_member
+
+    interior_zero = np.array([-26 / 27, -21 / 27, -1 / 3])  # found on an aligned grid
+    node = n.Menger(level=2)
+    assert abs(node.reference(interior_zero[None])[0]) < 1e-15
+    offsets = np.array([[dx, dy, dz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 1)])
+    assert menger_member(interior_zero + 1e-6 * offsets, 2).all()  # solid all around it
+    grid = Grid(origin=interior_zero, h=1 / 27, shape=(1, 1, 1))
+    value = Evaluator(node, runtime=runtime).grid(grid, tie=1e-5)
+    assert value[0, 0, 0] < 0
 
 
 def test_source_contains_only_the_nodes_used():
