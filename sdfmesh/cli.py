@@ -2,7 +2,8 @@
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
-3 OpenCL is missing or a program failed to build; 130 interrupted.
+3 OpenCL is missing or a program failed to build; 4 an output could not be
+written (nothing partial is left); 130 interrupted (nothing partial is left).
 """
 
 from __future__ import annotations

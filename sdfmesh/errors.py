@@ -3,6 +3,7 @@
 A user's mistake is a `SceneError` or a `UsageError` (exit 2): it names the field
 and the value and never shows a traceback.  A mesh that fails validation is a
 `ValidationError` (exit 1).  A missing or broken OpenCL is a `DeviceError` (exit 3).
+An output that cannot be written is an `OutputError` (exit 4).
 """
 
 
@@ -43,3 +44,9 @@ class DeviceError(SdfmeshError):
     """OpenCL is missing, or a program failed to build."""
 
     exit_code = 3
+
+
+class OutputError(SdfmeshError):
+    """An output file could not be written (full disk, permissions); nothing was left behind."""
+
+    exit_code = 4

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import OutputError, UsageError
 
 FORMATS = {".stl": "stl", ".glb": "glb", ".gltf": "gltf", ".obj": "obj", ".ply": "ply",
            ".3mf": "3mf"}
@@ -39,7 +39,10 @@ def check_output_path(path: str | os.PathLike, formats=FORMATS) -> Path:
 def atomic_write(path: str | os.PathLike, write) -> Path:
     """Call write(file_object) on a temporary file, then rename it to `path`."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    except OSError as e:
+        raise OutputError(f"cannot write {path}: {e.strerror or e}") from None
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
@@ -47,11 +50,13 @@ def atomic_write(path: str | os.PathLike, write) -> Path:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except BaseException:  # Ctrl-C included: remove the partial file, keep the old one
+    except BaseException as e:  # Ctrl-C included: remove the partial file, keep the old one
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError):  # a full disk, say: the old file is untouched
+            raise OutputError(f"cannot write {path}: {e.strerror or e}; nothing was written") from None
         raise
     return path
 

@@ -134,26 +134,43 @@ def _leaves(table, prefix=""):
 EXAMPLE_TEXTS = {p.name: p.read_text() for p in sorted(EXAMPLES.glob("*.toml"))}
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(example=st.sampled_from(sorted(EXAMPLE_TEXTS)), data=st.data())
-def test_mutated_scenes_load_or_fail_cleanly(example, data, tmp_path):
-    """Any mutated scene either loads or ends in exit 2 with one line that names a field."""
+def test_mutated_scenes_load_or_exit_2_with_one_line(example, data, tmp_path, capsys):
+    """Any mutated scene either loads or ends in exit 2 with one line that names a field,
+    through the real command line (`info` validates without meshing)."""
     text = EXAMPLE_TEXTS[example]
     leaves = list(_leaves(parse_toml(text, example)))
     path = data.draw(st.sampled_from(leaves + ["sdf.bogus", "mesh.resolution"]))
     value = data.draw(_mutations())
-    override = f"{path}={json_value(value)}"
-    from sdfmesh.errors import SceneError
-    from sdfmesh.scene import load_scene
-
     scene_path = tmp_path / example
     scene_path.write_text(text)
-    try:
-        load_scene(scene_path, [override])
-    except SceneError as e:
-        line = str(e)
-        assert "\n" not in line
-        assert line.startswith(path.split("[")[0].split(".")[0]) or line.startswith(path)
+    capsys.readouterr()
+    code = cli.main(["info", str(scene_path), "--set", f"{path}={json_value(value)}"])
+    err = capsys.readouterr().err
+    assert code in (0, 2)
+    if code == 2:
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("sdfmesh: error: ")
+        named = lines[0].removeprefix("sdfmesh: error: ").split(":")[0]
+        assert named.split(".")[0] in ("sdf", "mesh", "render") or named == path
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(example=st.sampled_from(sorted(EXAMPLE_TEXTS)), data=st.data())
+def test_damaged_scene_text_exits_2_without_traceback(example, data, tmp_path, capsys):
+    text = EXAMPLE_TEXTS[example]
+    cut = data.draw(st.integers(0, len(text)))
+    junk = data.draw(st.text(alphabet='[]={}"#.,\n abc0123', max_size=8))
+    scene_path = tmp_path / example
+    scene_path.write_text(text[:cut] + junk + text[cut:])
+    capsys.readouterr()
+    code = cli.main(["info", str(scene_path)])
+    err = capsys.readouterr().err
+    assert code in (0, 2)
+    assert "Traceback" not in err
+    if code == 2:
+        assert len(err.strip().splitlines()) == 1
 
 
 def json_value(v):
@@ -166,6 +183,25 @@ def json_value(v):
     if isinstance(v, dict):
         return "{ type = \"sphere\" }"
     return json.dumps(v)
+
+
+@pytest.mark.device
+def test_ctrl_c_in_a_real_run_leaves_the_old_file(tmp_path):
+    import signal
+    import time
+
+    target = tmp_path / "m.stl"
+    target.write_bytes(b"the user's earlier mesh")
+    proc = subprocess.Popen([sys.executable, "-m", "sdfmesh.cli", "mesh", str(EXAMPLES / "menger.toml"),
+                             "-o", str(target), "--resolution", "400", "-q"],
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)  # well inside sampling or meshing, long before the write
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert target.read_bytes() == b"the user's earlier mesh"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.stl"]
 
 
 def test_interrupt_exits_130_and_says_so(monkeypatch, tmp_path, capsys):

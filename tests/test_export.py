@@ -53,3 +53,22 @@ def test_bad_paths_are_refused_before_work(tmp_path):
     with pytest.raises(UsageError, match="is a folder"):
         (tmp_path / "dir.stl").mkdir()
         check_output_path(tmp_path / "dir.stl")
+
+
+def test_a_full_disk_leaves_the_old_file_and_says_so(tmp_path, monkeypatch):
+    import errno
+
+    from sdfmesh.errors import OutputError
+
+    target = tmp_path / "keep.stl"
+    target.write_bytes(b"old contents")
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(OutputError, match="No space left on device"):
+        atomic_write(target, lambda f: f.write(b"new"))
+    assert target.read_bytes() == b"old contents"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.stl"]
+    assert OutputError.exit_code == 4
