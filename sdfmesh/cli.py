@@ -1,4 +1,4 @@
-"""`sdfmesh mesh | info | devices`.
+"""`sdfmesh mesh | info | devices | simulate`.
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     _common(i)
 
     sub.add_parser("devices", help="list the OpenCL devices sdfmesh can use")
+
+    from . import simulate_cli
+    simulate_cli.add_parser(sub)
     return p
 
 
@@ -57,7 +60,7 @@ def _common(p):
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices}[args.command](args)
+        return COMMANDS[args.command](args)
     except SdfmeshError as e:
         print(f"sdfmesh: error: {e}", file=sys.stderr)
         return e.exit_code
@@ -184,6 +187,15 @@ def cmd_devices(args) -> int:
               f"{d.global_memory / 2 ** 30:.1f} GiB, double: {'yes' if d.double else 'no'}")
     print("* = used; choose another with SDFMESH_DEVICE=PLATFORM:DEVICE or a part of its name")
     return 0
+
+
+def cmd_simulate(args) -> int:
+    from .simulate_cli import run
+
+    return run(args)
+
+
+COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "simulate": cmd_simulate}
 
 
 if __name__ == "__main__":  # pragma: no cover

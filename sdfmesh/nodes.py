@@ -171,6 +171,14 @@ class Node:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def analytic_volume(self) -> float | None:
+        """The exact enclosed volume where it is known in closed form, else None."""
+        return None
+
+    def analytic_area(self) -> float | None:
+        """The exact surface area where it is known in closed form, else None."""
+        return None
+
     def smallest_feature(self) -> float | None:
         """The size of the finest detail (a fractal's smallest hole, noise's shortest
         wavelength), or None for shapes with no fixed detail size."""
@@ -258,6 +266,12 @@ class Sphere(Node):
     def bounds(self):
         return _box(self.radius)
 
+    def analytic_volume(self):
+        return 4 / 3 * math.pi * self.radius ** 3
+
+    def analytic_area(self):
+        return 4 * math.pi * self.radius ** 2
+
     def emit(self, em, pt):
         return em.let(f"sd_sphere({em.xyz(pt)}, {em.param(self.radius)})", self)
 
@@ -286,6 +300,17 @@ class Box(Node):
     def bounds(self):
         return _box(np.asarray(self.size) / 2)
 
+    def analytic_volume(self):
+        if self.round:
+            return None
+        return float(np.prod(self.size))
+
+    def analytic_area(self):
+        if self.round:
+            return None
+        x, y, z = self.size
+        return 2 * (x * y + y * z + x * z)
+
     def emit(self, em, pt):
         hx, hy, hz = (em.param(s / 2) for s in self.size)
         return em.let(f"sd_box({em.xyz(pt)}, {hx}, {hy}, {hz}, {em.param(self.round)})", self)
@@ -306,6 +331,12 @@ class Torus(Node):
     def bounds(self):
         r = self.major_radius + self.minor_radius
         return np.array([-r, -self.minor_radius, -r]), np.array([r, self.minor_radius, r])
+
+    def analytic_volume(self):
+        return 2 * math.pi ** 2 * self.major_radius * self.minor_radius ** 2
+
+    def analytic_area(self):
+        return 4 * math.pi ** 2 * self.major_radius * self.minor_radius
 
     def emit(self, em, pt):
         return em.let(f"sd_torus({em.xyz(pt)}, {em.param(self.major_radius)}, "
@@ -328,6 +359,12 @@ class Cylinder(Node):
     def bounds(self):
         r, h = self.radius, self.height / 2
         return np.array([-r, -h, -r]), np.array([r, h, r])
+
+    def analytic_volume(self):
+        return math.pi * self.radius ** 2 * self.height
+
+    def analytic_area(self):
+        return 2 * math.pi * self.radius * (self.radius + self.height)
 
     def emit(self, em, pt):
         return em.let(f"sd_cylinder({em.xyz(pt)}, {em.param(self.radius)}, "
@@ -568,6 +605,12 @@ class Translate(_Transform):
     def reference(self, p):
         return self.child.reference(p - np.asarray(self.offset))
 
+    def analytic_volume(self):
+        return self.child.analytic_volume()
+
+    def analytic_area(self):
+        return self.child.analytic_area()
+
     def bounds(self):
         lo, hi = self.child.bounds()
         return lo + self.offset, hi + self.offset
@@ -605,6 +648,12 @@ class Rotate(_Transform):
         # Evaluate the child at R^T p; for row vectors that is p @ R.
         return self.child.reference(p @ self.matrix())
 
+    def analytic_volume(self):
+        return self.child.analytic_volume()
+
+    def analytic_area(self):
+        return self.child.analytic_area()
+
     def bounds(self):
         lo, hi = self.child.bounds()
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -635,6 +684,14 @@ class Scale(_Transform):
     def smallest_feature(self):
         f = self.child.smallest_feature()
         return None if f is None else f * self.factor
+
+    def analytic_volume(self):
+        v = self.child.analytic_volume()
+        return None if v is None else v * self.factor ** 3
+
+    def analytic_area(self):
+        a = self.child.analytic_area()
+        return None if a is None else a * self.factor ** 2
 
     def bounds(self):
         lo, hi = self.child.bounds()
@@ -709,6 +766,15 @@ class Menger(Node):
     def bounds(self):
         return _box(self.size / 2)
 
+    def analytic_volume(self):
+        return self.size ** 3 * (20 / 27) ** self.level
+
+    def analytic_area(self):
+        # 2 s^2 ((20/9)^n + 2 (8/9)^n); tests/test_nodes.py checks it against the
+        # exposed faces of the exact voxel model.
+        n = self.level
+        return 2 * self.size ** 2 * ((20 / 9) ** n + 2 * (8 / 9) ** n)
+
     def emit(self, em, pt):
         h = em.param(self.size / 2)
         q = em.point(f"{pt[0]} / {h}", f"{pt[1]} / {h}", f"{pt[2]} / {h}", self)
@@ -753,6 +819,12 @@ class Sierpinski(Node):
 
     def bounds(self):
         return _box(self.size)
+
+    def analytic_volume(self):
+        return 8 / 3 * self.size ** 3 / 2 ** self.level  # 4^n pieces of 1/8^n the volume
+
+    def analytic_area(self):
+        return 8 * math.sqrt(3) * self.size ** 2  # 4^n pieces of 1/4^n the area: constant
 
     def emit(self, em, pt):
         s = em.param(self.size)

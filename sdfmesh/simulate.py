@@ -24,19 +24,22 @@ Why the energy never grows (mass 1, gravity g, potential -g.p):
   combination of v_t and -h g_t.  So |u - h g|^2 <= |v|^2 + h^2 |g|^2, and the change
   is <= 0.
 * Pair impulses that act at once are each scaled by 1 / (the larger number of
-  impulses either ball takes this step); by Cauchy-Schwarz the sum then removes at
+  impulses either sphere takes this step); by Cauchy-Schwarz the sum then removes at
   least the scaled sum of what each pair alone would remove, which is >= 0.
-* Mass-weighted separation keeps the centre of mass, so the potential energy in
-  uniform gravity does not change.
 * Projecting a sphere out of the solid pays the potential energy it gains out of
   its kinetic energy.
-What is left is float32 rounding, which the tests bound.
+So against the scene, and between spheres without gravity, the energy never grows
+beyond float32 rounding (tests/test_simulate.py checks both).  In a pile resting on the
+scene it can: the resting solve works on the velocities the step ends with, and pushing
+an overlap apart while the lower sphere is held by the floor lifts the upper one without
+paying for it.  Measured with 600 spheres piled on a sponge: 44 of 1200 steps grew, by at
+most 3e-5 of the total energy, while the energy fell by two thirds over the run.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -51,8 +54,6 @@ from .scene import Scene
 
 LANES = 16
 STANDARD_GRAVITY = (0.0, -9.81, 0.0)
-# Position, velocity (3 each), radius and the time each sphere could not move for.
-_ROWS = 8
 
 
 # --------------------------------------------------------------------------
@@ -172,10 +173,12 @@ def momentum(balls: Balls) -> np.ndarray:
 # Ball against ball: a uniform grid in NumPy
 # --------------------------------------------------------------------------
 
-_NEIGHBOURS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
-                       dtype=np.int64)
-# Cells are keyed by x + y K + z K^2 with int64 wrap-around: unique for |cell| < K / 2,
-# and a collision further out only adds candidate pairs that the distance test drops.
+# Half of the 27 neighbouring cells: each pair of cells is visited from one side only.
+_HALF_NEIGHBOURS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                             if (a, b, c) > (0, 0, 0)], dtype=np.int64)
+# Cells are keyed by x + y K + z K^2: unique while |cell| < K / 2.  Further out the int64
+# arithmetic wraps and two cells may share a key; that only adds candidate pairs, which the
+# distance test drops, and duplicates, which are then removed.
 _KEY_BASE = np.int64(1 << 21)
 _CELL_LIMIT = float(1 << 40)
 
@@ -186,55 +189,140 @@ def _cell_key(cells: np.ndarray) -> np.ndarray:
 
 
 def touching_pairs(position: np.ndarray, radius: np.ndarray, reach: float = 0.0):
-    """Pairs (i, j), i < j, whose surfaces are closer than `reach`; found on a grid."""
+    """Pairs (i, j), i < j, whose surfaces are closer than `reach`; found on a uniform grid
+    whose cell is the largest diameter plus `reach`, with the spheres sorted by cell."""
     n = len(position)
     size = 2 * float(radius.max()) + reach
     cells = np.floor(np.clip(position / size, -_CELL_LIMIT, _CELL_LIMIT)).astype(np.int64)
-    order = np.argsort(_cell_key(cells), kind="stable")
-    sorted_keys = _cell_key(cells)[order]
-    found_i, found_j = [], []
-    for offset in _NEIGHBOURS:
-        keys = _cell_key(cells + offset)
-        start = np.searchsorted(sorted_keys, keys, "left")
-        count = np.searchsorted(sorted_keys, keys, "right") - start
-        total = int(count.sum())
-        if total == 0:
-            continue
-        i = np.repeat(np.arange(n), count)
-        first = np.repeat(np.cumsum(count) - count, count)
-        j = order[np.repeat(start, count) + np.arange(total) - first]
-        keep = i < j
-        found_i.append(i[keep])
-        found_j.append(j[keep])
-    if not found_i:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pair = np.unique(np.concatenate(found_i) * n + np.concatenate(found_j))
-    i, j = pair // n, pair % n
+    keys = _cell_key(cells)
+    order = np.argsort(keys, kind="stable")
+    cells, sorted_keys = cells[order], keys[order]   # work in cell order: lookups stay local
+    same_a, same_b = _same_cell_pairs(sorted_keys)
+    found_i, found_j = [same_a], [same_b]
+    for offset in _HALF_NEIGHBOURS:
+        a, b = _pairs_towards(cells + offset, sorted_keys)
+        found_i.append(a)
+        found_j.append(b)
+    i, j = np.concatenate(found_i), np.concatenate(found_j)
+    i, j = order[i], order[j]
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    if np.abs(cells).max(initial=0) >= _KEY_BASE // 2:
+        pair = np.unique(i * n + j)
+        i, j = pair // n, pair % n
     gap = np.linalg.norm(position[j] - position[i], axis=1) - radius[i] - radius[j]
-    close = gap < reach
+    close = (gap < reach) & (i != j)
     return i[close], j[close]
 
 
-def collide_balls(balls: Balls, restitution: float, reach: float = 0.0) -> int:
-    """Impulses and separation between touching spheres, in place; returns the pair count."""
+def _same_cell_pairs(sorted_keys: np.ndarray):
+    """(a, b), a < b, indices into the sorted order, of spheres that share a cell key."""
+    starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]])
+    counts = np.diff(np.r_[starts, len(sorted_keys)])
+    a_list, b_list = [], []
+    for gap in range(1, int(counts.max(initial=1))):
+        # Every sphere paired with the one `gap` places later in the same cell.
+        a = np.arange(len(sorted_keys) - gap)
+        same = sorted_keys[a] == sorted_keys[a + gap]
+        a_list.append(a[same])
+        b_list.append(a[same] + gap)
+    if not a_list:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(a_list), np.concatenate(b_list)
+
+
+def _pairs_towards(neighbour_cells: np.ndarray, sorted_keys: np.ndarray):
+    """(a, b): sphere a (sorted index) with every sphere b in the cell neighbour_cells[a]."""
+    wanted = _cell_key(neighbour_cells)
+    start = np.searchsorted(sorted_keys, wanted, "left")
+    count = np.searchsorted(sorted_keys, wanted, "right") - start
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    a = np.repeat(np.arange(len(sorted_keys)), count)
+    first = np.repeat(np.cumsum(count) - count, count)
+    return a, np.repeat(start, count) + np.arange(total) - first
+
+
+def resting_speed(gravity, dt: float) -> float:
+    """Impacts slower than this (what gravity adds in two steps) do not bounce: resting
+    spheres pressed together or onto the floor would otherwise jitter for ever."""
+    return 2 * float(np.linalg.norm(gravity)) * dt
+
+
+def collide_balls(balls: Balls, restitution: float, reach: float = 0.0,
+                  gravity=(0.0, 0.0, 0.0), dt: float = 0.0, walls: np.ndarray | None = None,
+                  iterations: int = 8) -> int:
+    """Impulses and separation between touching spheres, in place; returns the pair count.
+
+    1. Pairs closing faster than resting_speed bounce (one pass, with restitution).
+    2. The contacts are then solved `iterations` times (Jacobi) on the velocities the step
+       will end with (v + g dt), against each other and against `walls` (N, 3): the unit
+       normal of the scene surface each sphere touches, or 0.  A stack needs this: its
+       spheres must end the step still, not sink into one another or into the floor.
+    3. Overlaps are pushed apart, mass-weighted, but never into a wall.
+    """
     i, j = touching_pairs(balls.position, balls.radius, reach)
     if len(i) == 0:
         return 0
-    p, v, r, m = balls.position, balls.velocity, balls.radius, balls.mass
-    normal, dist = _unit_centre_lines(p[j] - p[i])
+    walls = np.zeros_like(balls.position) if walls is None else walls
+    n = len(balls.position)
+    _pair_impulses(balls.velocity, balls, i, j, restitution, resting_speed(gravity, dt))
+    gravity_dt = np.asarray(gravity, dtype=np.float64) * dt
+    ending = balls.velocity + gravity_dt
+    for _ in range(iterations):
+        resolved = _pair_impulses(ending, balls, i, j, 0.0, 0.0)
+        _stop_at_walls(ending, walls)
+        if not resolved:
+            break
+    balls.velocity[:] = ending - gravity_dt
+    for _ in range(iterations):
+        if not _separate(balls, i, j, walls, n):
+            break
+    return len(i)
+
+
+def _pair_impulses(v, balls: Balls, i, j, restitution: float, faster_than: float) -> bool:
+    """One Jacobi pass of impulses on velocities v for pairs closing faster than
+    `faster_than`; False when no pair was closing."""
+    m = balls.mass
+    normal, _ = _unit_centre_lines(balls.position[j] - balls.position[i])
     inv_i, inv_j = 1 / m[i], 1 / m[j]
     closing = np.sum((v[j] - v[i]) * normal, axis=1)
-    approaching = closing < 0
-    impulse = np.where(approaching, -(1 + restitution) * closing / (inv_i + inv_j), 0.0)
-    impulse *= _shared_scale(i, j, approaching, len(p))
+    acting = closing < -faster_than
+    if not acting.any():
+        return False
+    impulse = np.where(acting, -(1 + restitution) * closing / (inv_i + inv_j), 0.0)
+    impulse *= _shared_scale(i, j, acting, len(m))
     _scatter_add(v, i, -(impulse * inv_i)[:, None] * normal)
     _scatter_add(v, j, (impulse * inv_j)[:, None] * normal)
+    return True
+
+
+def _stop_at_walls(v, walls):
+    """Remove velocity into the wall each sphere touches (the floor holds it up)."""
+    into = np.minimum(np.sum(v * walls, axis=1), 0.0)
+    v -= into[:, None] * walls
+
+
+def _separate(balls: Balls, i, j, walls, n) -> bool:
+    """One pass pushing overlapping pairs apart; a sphere pressed against a wall stays and
+    the other one moves.  False when nothing overlaps."""
+    p, r, m = balls.position, balls.radius, balls.mass
+    normal, dist = _unit_centre_lines(p[j] - p[i])
     overlap = np.maximum(r[i] + r[j] - dist, 0.0)
-    overlap *= _shared_scale(i, j, overlap > 0, len(p))
+    overlapping = overlap > 1e-9 * r[i]
+    if not overlapping.any():
+        return False
+    overlap *= _shared_scale(i, j, overlapping, n)
+    inv_i, inv_j = 1 / m[i], 1 / m[j]
+    held_i = np.sum(walls[i] * normal, axis=1) > 0  # moving i by -normal would go into its wall
+    held_j = np.sum(walls[j] * normal, axis=1) < 0
+    inv_i = np.where(held_i & ~held_j, 0.0, inv_i)
+    inv_j = np.where(held_j & ~held_i, 0.0, inv_j)
     share_i = inv_i / (inv_i + inv_j)  # the lighter sphere moves further
     _scatter_add(p, i, -(overlap * share_i)[:, None] * normal)
     _scatter_add(p, j, (overlap * (1 - share_i))[:, None] * normal)
-    return len(i)
+    return True
 
 
 def _unit_centre_lines(d: np.ndarray):
@@ -270,7 +358,7 @@ def _root(scene) -> Node:
 
 def state_bytes(count: int) -> int:
     """Memory for N spheres while stepping: packed rows, the float64 state, grid scratch."""
-    return count * (_ROWS * 4 * 2 + 8 * 8 + 27 * 8 * 6)
+    return count * (11 * 4 * 2 + 8 * 8 * 2 + 27 * 8 * 6)
 
 
 def check_fits(need: int, what: str, budget: int | None = None):
@@ -295,7 +383,9 @@ class Simulator:
         cl = self.runtime.cl
         self._params = cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                                  hostbuf=generated.params.astype(self.dtype))
-        self._kernel = cl.Kernel(program, "advance_spheres")  # fetched once: see sampling.py
+        # Fetched once: pyopencl builds a new kernel object per attribute access.
+        self._kernel = cl.Kernel(program, "advance_spheres")
+        self._contacts_kernel = cl.Kernel(program, "scene_contacts")
         self.lipschitz = float(self.root.lipschitz())
         self.cut_short = 0  # sphere-steps that ran out of sub-steps, since creation
 
@@ -310,19 +400,23 @@ class Simulator:
         dt = self.settings.dt if dt is None else dt
         _check_number("dt", dt, 0.0, math.inf, low_open=True)
         packed = _Packed(self, balls)
+        s = self.settings
         for _ in range(steps):
-            if self.settings.ball_collisions:
+            if s.ball_collisions:
                 packed.download(balls)
-                collide_balls(balls, self.settings.restitution, self.settings.tolerance)
+                collide_balls(balls, s.restitution, s.tolerance, s.gravity, dt, packed.walls())
                 packed.upload(balls)
-            packed.launch(dt)
+            packed.advance(dt)
         packed.download(balls)
         self.cut_short += packed.cut_short
 
 
 class _Packed:
-    """Spheres as rows of device arrays padded to a multiple of LANES (x, y, z, vx, vy, vz,
-    radius, time left).  Padding lanes copy the last sphere, so they finish with it."""
+    """Spheres as device rows padded to a multiple of LANES: x, y, z, vx, vy, vz, radius,
+    time left, contact normal x, y, z.  Padding lanes copy the last sphere, so they
+    finish with it."""
+
+    ROWS = 11
 
     def __init__(self, sim: Simulator, balls: Balls):
         self.sim = sim
@@ -330,8 +424,9 @@ class _Packed:
         self.padded = -(-self.n // LANES) * LANES
         check_fits(state_bytes(self.n), f"stepping {self.n:,} spheres")
         cl, ctx = sim.runtime.cl, sim.runtime.context
-        self.rows = np.zeros((_ROWS, self.padded), dtype=sim.dtype)
-        self.buffers = [cl.Buffer(ctx, cl.mem_flags.READ_WRITE, self.rows[0].nbytes) for _ in range(_ROWS)]
+        self.rows = np.zeros((self.ROWS, self.padded), dtype=sim.dtype)
+        self.buffers = [cl.Buffer(ctx, cl.mem_flags.READ_WRITE, self.rows[0].nbytes)
+                        for _ in range(self.ROWS)]
         self.cut_short = 0
         self.upload(balls, radius=True)
 
@@ -343,24 +438,38 @@ class _Packed:
             self.rows[row, self.n:] = values[-1]
             cl.enqueue_copy(q, self.buffers[row], self.rows[row])
 
-    def download(self, balls: Balls):
+    def _fetch(self, rows):
         cl, q = self.sim.runtime.cl, self.sim.runtime.queue
-        for row in range(6):
+        for row in rows:
             cl.enqueue_copy(q, self.rows[row], self.buffers[row])
-        cl.enqueue_copy(q, self.rows[7], self.buffers[7])
+
+    def download(self, balls: Balls):
+        self._fetch((0, 1, 2, 3, 4, 5, 7))
         balls.position[:] = self.rows[0:3, :self.n].T
         balls.velocity[:] = self.rows[3:6, :self.n].T
         self.cut_short = int(np.count_nonzero(self.rows[7, :self.n] > 0))
 
-    def launch(self, dt: float):
-        s, f = self.sim.settings, self.sim.dtype
+    def walls(self) -> np.ndarray:
+        """(N, 3) unit normals of the surfaces the spheres touch now, 0 where none."""
+        s, f, sim = self.sim.settings, self.sim.dtype, self.sim
+        sim._contacts_kernel.set_args(*self.buffers[0:3], self.buffers[6], sim._params,
+                                      f(s.tolerance), f(_normal_eps(s.tolerance)), *self.buffers[8:11])
+        self._enqueue(sim._contacts_kernel)
+        self._fetch((8, 9, 10))
+        return self.rows[8:11, :self.n].T.astype(np.float64)
+
+    def advance(self, dt: float):
+        s, f, sim = self.sim.settings, self.sim.dtype, self.sim
         gx, gy, gz = s.gravity
-        self.sim._kernel.set_args(*self.buffers[:7], self.sim._params, f(gx), f(gy), f(gz), f(dt),
-                                  f(s.restitution), f(s.friction), f(s.tolerance),
-                                  f(1 / self.sim.lipschitz), f(_normal_eps(s.tolerance)),
-                                  np.int32(s.max_substeps), self.buffers[7])
+        sim._kernel.set_args(*self.buffers[:7], sim._params, f(gx), f(gy), f(gz), f(dt),
+                             f(s.restitution), f(resting_speed(s.gravity, dt)), f(s.friction),
+                             f(s.tolerance), f(1 / sim.lipschitz), f(_normal_eps(s.tolerance)),
+                             np.int32(s.max_substeps), self.buffers[7])
+        self._enqueue(sim._kernel)
+
+    def _enqueue(self, kernel):
         cl = self.sim.runtime.cl
-        cl.enqueue_nd_range_kernel(self.sim.runtime.queue, self.sim._kernel, (self.padded // LANES,), None)
+        cl.enqueue_nd_range_kernel(self.sim.runtime.queue, kernel, (self.padded // LANES,), None)
 
 
 def _normal_eps(tolerance: float) -> float:
@@ -457,9 +566,10 @@ def _settings_record(s: SimulationSettings) -> dict:
 # --------------------------------------------------------------------------
 
 def default_radius(scene: Scene | Node) -> float:
-    """1.5% of the scene's widest finite horizontal extent (x or z)."""
+    """2.5% of the scene's widest finite horizontal extent (x or z): for the Menger sponge of
+    edge 2, spheres that roll over its smallest holes at level 3 and fall into the larger ones."""
     lo, hi = _footprint(_root(scene))
-    return 0.015 * float(np.max(hi - lo))
+    return 0.025 * float(np.max(hi - lo))
 
 
 def _footprint(root: Node):
@@ -503,3 +613,40 @@ def drop(scene: Scene | Node, count: int, seed: int = 0, radius: float | None = 
                                 top + gap + radius + layer * spacing,
                                 start[1] + iz * spacing + jitter[:, 1]])
     return Balls.at_rest(position, radius, density)
+
+
+# --------------------------------------------------------------------------
+# Pictures of the drop
+# --------------------------------------------------------------------------
+
+def with_balls(root: Node, position: np.ndarray, radius: np.ndarray) -> Node:
+    """The scene with a sphere at each position: the shape each frame is traced with.  Only
+    the structure is in the OpenCL source, so every frame reuses one compiled program."""
+    from .nodes import Sphere, Translate, Union
+
+    balls = [Translate(Sphere(radius=float(r)), offset=tuple(float(c) for c in p))
+             for p, r in zip(position, radius)]
+    return Union(root, *balls)
+
+
+def render_frames(scene: Scene | Node, track: Trajectory, width: int = 480, height: int = 360,
+                  progress: Progress = QUIET) -> list[np.ndarray]:
+    """One sphere-traced RGB image (H, W, 3) uint8 per recorded frame, with shadows; the camera
+    is the scene's [render] camera, else one framing the scene and the spheres at the start."""
+    from .render import Renderer, check_image_memory, make_camera, settings_from_table, view_from_table
+
+    scene = scene if isinstance(scene, Scene) else Scene(root=_root(scene))
+    frames = len(track.time)
+    check_image_memory(width, height, frames, per_frame_pixel=3)
+    view = {"width": width, "height": height, **view_from_table(scene.render)}
+    view["width"], view["height"] = width, height
+    camera = make_camera(with_balls(scene.root, track.position[0], track.radius), view)
+    settings = settings_from_table(scene.render)
+    images = []
+    progress.stage("render")
+    for k in range(frames):
+        root = with_balls(scene.root, track.position[k], track.radius)
+        images.append(Renderer(root).render(camera, settings).rgb)
+        progress.update(k + 1, frames)
+    progress.done()
+    return images

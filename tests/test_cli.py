@@ -208,6 +208,6 @@ def test_interrupt_exits_130_and_says_so(monkeypatch, tmp_path, capsys):
     def interrupted(args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "cmd_mesh", interrupted)
+    monkeypatch.setitem(cli.COMMANDS, "mesh", interrupted)
     assert cli.main(["mesh", str(EXAMPLES / "menger.toml"), "-o", str(tmp_path / "m.stl")]) == 130
     assert "interrupted" in capsys.readouterr().err

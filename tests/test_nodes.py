@@ -142,3 +142,31 @@ def test_sierpinski_is_not_the_centre_distance_estimate():
     # The centroid of a level-2 piece is inside the solid: the distance is negative there.
     piece_centre = np.array([[0.75, 0.75, 0.75]])
     assert n.Sierpinski(level=2).reference(piece_centre)[0] < 0
+
+
+def test_menger_area_formula_matches_the_voxel_model():
+    from truth import menger_occupancy
+
+    for level in range(4):
+        o = np.pad(menger_occupancy(level), 1)
+        exposed = (np.sum(o[1:] != o[:-1]) + np.sum(o[:, 1:] != o[:, :-1])
+                   + np.sum(o[:, :, 1:] != o[:, :, :-1]))
+        cell = 2.0 / 3 ** level
+        assert n.Menger(level=level, size=2.0).analytic_area() == pytest.approx(exposed * cell ** 2)
+        assert n.Menger(level=level, size=2.0).analytic_volume() == pytest.approx(
+            menger_occupancy(level).sum() * cell ** 3)
+
+
+def test_sierpinski_volume_and_area_match_the_explicit_pieces():
+    from truth import sierpinski_tetrahedra
+
+    for level in range(4):
+        pieces = sierpinski_tetrahedra(level) * 1.5
+        e1, e2, e3 = (pieces[:, k] - pieces[:, 0] for k in (1, 2, 3))
+        volume = np.abs(np.einsum("ij,ij->i", e1, np.cross(e2, e3))).sum() / 6
+        faces = [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)]
+        area = sum(0.5 * np.linalg.norm(np.cross(pieces[:, b] - pieces[:, a], pieces[:, c] - pieces[:, a]),
+                                        axis=1).sum() for a, b, c in faces)
+        node = n.Sierpinski(level=level, size=1.5)
+        assert node.analytic_volume() == pytest.approx(volume)
+        assert node.analytic_area() == pytest.approx(area)

@@ -1,0 +1,317 @@
+"""The mesh against the SDF it came from: in image space and in 3D.
+
+The sphere tracer and pyvista's rasterizer share one camera model (camera.py),
+so the two images agree pixel for pixel where the shapes agree, and every
+disagreement is a real difference between mesh and SDF:
+
+* image space: silhouette IoU, depth error where both hit, normal angle error,
+  the share of pixels that disagree;
+* geometry: mesh -> SDF (|f| / L at vertices and at points spread over the
+  faces) and SDF -> mesh (the tracer's hits, projected onto f = 0, to the
+  nearest point of the mesh), a two-sided Hausdorff estimate and an RMS, in
+  voxels and in scene units; volume and area against closed forms where the
+  scene has them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .camera import Camera
+from .geometry import distance_to_mesh, project_to_surface, sample_faces
+from .render import RenderResult, RenderSettings, linear_to_srgb8
+from .sampling import Evaluator
+
+FACE_SAMPLES = 200_000
+SURFACE_SAMPLES = 100_000
+
+
+@dataclass
+class Raster:
+    """A mesh rasterized with a Camera: the same arrays as a RenderResult."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32, distance along the ray, NaN where nothing was hit
+    normals: np.ndarray  # (H, W, 3) float32, NaN where nothing was hit
+
+    @property
+    def hit(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+
+def _polydata(verts, faces):
+    import pyvista as pv
+
+    cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces.astype(np.int64)]).ravel()
+    return pv.PolyData(np.asarray(verts, dtype=np.float64), cells)
+
+
+def _plotter(camera: Camera):
+    import pyvista as pv
+
+    plotter = pv.Plotter(off_screen=True, window_size=(camera.width, camera.height))
+    plotter.disable_anti_aliasing()  # a pixel is hit or not, as in the tracer
+    plotter.camera.position = camera.position
+    plotter.camera.focal_point = camera.target
+    plotter.camera.up = camera.up
+    plotter.camera.view_angle = camera.fov  # VTK's view angle is vertical, like ours
+    return plotter
+
+
+def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
+              settings: RenderSettings | None = None) -> Raster:
+    """Draw the mesh off screen with pyvista: a shaded image, depth and normals."""
+    import pyvista as pv
+
+    settings = settings or RenderSettings()
+    mesh = _polydata(verts, faces).compute_normals(cell_normals=False, auto_orient_normals=False,
+                                                   consistent_normals=False, split_vertices=False)
+    normals = np.asarray(mesh.point_data["Normals"], dtype=np.float64)
+
+    plotter = _plotter(camera)
+    plotter.set_background(_display(settings.background))  # pyvista takes sRGB colours
+    plotter.remove_all_lights()
+    for light in settings.lights:  # the tracer's lights, as VTK lights
+        if light.direction is not None:
+            vtk_light = pv.Light(position=tuple(np.asarray(light.direction) * 100.0),
+                                 focal_point=(0, 0, 0), light_type="scene light")
+            vtk_light.positional = False
+        else:
+            vtk_light = pv.Light(position=light.position, light_type="scene light")
+            vtk_light.positional = True
+        vtk_light.diffuse_color = tuple(light.color)
+        vtk_light.intensity = light.intensity
+        plotter.add_light(vtk_light)
+    plotter.add_mesh(mesh, color=_display(settings.base_color()), smooth_shading=True,
+                     ambient=settings.ambient, diffuse=settings.diffuse,
+                     specular=settings.specular, specular_power=settings.shininess)
+    rgb = plotter.screenshot(return_img=True)
+    depth_z = plotter.get_image_depth(fill_value=np.nan)  # -z in camera space, NaN for background
+    plotter.close()
+
+    normal_image = _normal_pass(mesh, normals, camera)
+    _, directions = camera.rays()
+    forward = camera.basis()[2]
+    depth = (-depth_z / (directions @ forward)).astype(np.float32)  # along the ray, like the tracer
+    normal_image[~np.isfinite(depth)] = np.nan
+    return Raster(rgb=np.asarray(rgb, dtype=np.uint8), depth=depth, normals=normal_image)
+
+
+def _display(linear) -> tuple[float, float, float]:
+    """A linear colour as the sRGB triple pyvista expects (the tracer shades in linear light)."""
+    return tuple(float(c) / 255 for c in linear_to_srgb8(np.asarray(linear, dtype=float)))
+
+
+def _normal_pass(mesh, normals, camera: Camera) -> np.ndarray:
+    """World-space normals per pixel: drawn as unlit colours and decoded (8 bits: ~0.5 degrees)."""
+    colours = np.clip(np.round((normals + 1) * 127.5), 0, 255).astype(np.uint8)
+    coloured = mesh.copy()
+    coloured.point_data["rgb"] = colours
+    plotter = _plotter(camera)
+    plotter.set_background((0, 0, 0))
+    plotter.add_mesh(coloured, scalars="rgb", rgb=True, lighting=False, smooth_shading=True)
+    img = plotter.screenshot(return_img=True).astype(np.float32)
+    plotter.close()
+    n = img / 127.5 - 1
+    return (n / np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-6)).astype(np.float32)
+
+
+# -- measurements ------------------------------------------------------------------------
+
+def image_metrics(render: RenderResult, raster: Raster, voxel: float) -> dict:
+    a, b = render.hit, raster.hit
+    union = int(np.count_nonzero(a | b))
+    both = a & b
+    depth_err = np.abs(render.depth[both].astype(np.float64) - raster.depth[both]) / voxel
+    cosine = np.clip(np.einsum("ij,ij->i", render.normals[both].astype(np.float64),
+                               raster.normals[both].astype(np.float64)), -1, 1)
+    angle = np.degrees(np.arccos(cosine))
+    return {
+        "silhouette_iou": float(np.count_nonzero(both) / union) if union else 1.0,
+        "silhouette_disagree_pixels": int(np.count_nonzero(a ^ b)),
+        "disagree_fraction": float(np.count_nonzero((a ^ b) | _deep(both, render, raster, voxel))
+                                   / a.size),
+        "depth_error_mean_voxels": _stat(depth_err, np.mean),
+        "depth_error_p95_voxels": _stat(depth_err, lambda x: np.percentile(x, 95)),
+        "depth_error_max_voxels": _stat(depth_err, np.max),
+        "normal_error_mean_degrees": _stat(angle, np.mean),
+        "normal_error_max_degrees": _stat(angle, np.max),
+        "pixels_compared": int(np.count_nonzero(both)),
+    }
+
+
+def _deep(both, render, raster, voxel, limit=2.0):
+    """Pixels both hit whose depths differ by more than `limit` voxels."""
+    out = np.zeros_like(both)
+    out[both] = np.abs(render.depth[both] - raster.depth[both]) > limit * voxel
+    return out
+
+
+def _stat(x, fn):
+    return float(fn(x)) if len(x) else None
+
+
+def geometry_metrics(root, verts, faces, voxel: float, surface_points: np.ndarray | None,
+                     evaluator: Evaluator | None = None) -> dict:
+    """Mesh -> SDF and SDF -> mesh distances, and volume and area against closed forms."""
+    evaluator = evaluator or Evaluator(root, precision="double")
+    lipschitz = root.lipschitz()
+    on_faces = sample_faces(verts, faces, min(FACE_SAMPLES, 4 * len(faces)))
+    to_sdf = np.abs(evaluator.points(np.vstack([verts, on_faces]))) / lipschitz
+    out = {"mesh_to_sdf_max": float(to_sdf.max()), "mesh_to_sdf_rms": _rms(to_sdf)}
+    to_mesh = np.zeros(0)
+    if surface_points is not None and len(surface_points):
+        on_surface = project_to_surface(evaluator.points, surface_points)
+        converged = np.abs(evaluator.points(on_surface)) < 1e-3 * voxel
+        to_mesh = distance_to_mesh(on_surface[converged], verts, faces)
+        out["surface_points"] = int(np.count_nonzero(converged))
+    out["sdf_to_mesh_max"] = float(to_mesh.max()) if len(to_mesh) else None
+    out["sdf_to_mesh_rms"] = _rms(to_mesh) if len(to_mesh) else None
+    both = np.concatenate([to_sdf, to_mesh])
+    out["hausdorff"] = float(both.max())
+    out["rms"] = _rms(both)
+    for key in [k for k in out if k.startswith(("mesh_to", "sdf_to", "hausdorff", "rms"))]:
+        if out[key] is not None:
+            out[key + "_voxels"] = out[key] / voxel
+    out.update(_volume_area(root, verts, faces))
+    return out
+
+
+def _rms(x) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def _volume_area(root, verts, faces) -> dict:
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    cross = np.cross(b - a, c - a)
+    volume = float(np.einsum("ij,ij->", a, cross) / 6)
+    area = float(0.5 * np.linalg.norm(cross, axis=1).sum())
+    out = {"volume": volume, "area": area, "analytic_volume": root.analytic_volume(),
+           "analytic_area": root.analytic_area()}
+    for name in ("volume", "area"):
+        exact = out[f"analytic_{name}"]
+        out[f"{name}_error"] = (out[name] - exact) / exact if exact else None
+    return out
+
+
+def hit_points(render: RenderResult, limit: int = SURFACE_SAMPLES, seed: int = 0) -> np.ndarray:
+    """3D positions of the tracer's hits (a random subset of at most `limit`)."""
+    origins, directions = render.camera.rays()
+    hit = render.hit
+    points = np.asarray(origins, dtype=float) + render.depth[..., None].astype(float) * directions
+    points = points[hit]
+    if len(points) > limit:
+        points = points[np.random.default_rng(seed).choice(len(points), limit, replace=False)]
+    return points
+
+
+# -- the picture ----------------------------------------------------------------------------
+
+def difference_image(render: RenderResult, raster: Raster, voxel: float,
+                     full_scale: float = 2.0) -> np.ndarray:
+    """Depth difference as a colour map (blue: mesh in front, red: mesh behind, white: equal,
+    saturating at `full_scale` voxels); silhouette disagreements in magenta (only the SDF
+    hits) and green (only the mesh hits); grey where neither hits."""
+    h, w = render.depth.shape
+    out = np.full((h, w, 3), 0.18)
+    both = render.hit & raster.hit
+    diff = np.zeros((h, w))
+    diff[both] = (raster.depth[both] - render.depth[both]) / voxel
+    t = np.clip(diff / full_scale, -1, 1)
+    white = np.ones(3)
+    red, blue = np.array([0.85, 0.1, 0.1]), np.array([0.1, 0.3, 0.9])
+    colour = np.where(t[..., None] >= 0, white + t[..., None] * (red - white),
+                      white - t[..., None] * (blue - white))
+    out[both] = colour[both]
+    out[render.hit & ~raster.hit] = (1.0, 0.0, 1.0)
+    out[raster.hit & ~render.hit] = (0.1, 0.9, 0.2)
+    return linear_to_srgb8(out)
+
+
+def side_by_side(images: list[np.ndarray], labels: list[str], caption: str = "") -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    h = max(i.shape[0] for i in images)
+    gap, top, bottom = 8, 22, 22 if caption else 0
+    canvas = Image.new("RGB", (sum(i.shape[1] for i in images) + gap * (len(images) - 1),
+                               h + top + bottom), (24, 24, 28))
+    x = 0
+    draw = ImageDraw.Draw(canvas)
+    for img, label in zip(images, labels):
+        canvas.paste(Image.fromarray(img), (x, top))
+        draw.text((x + 6, 5), label, fill=(235, 235, 235))
+        x += img.shape[1] + gap
+    if caption:
+        draw.text((6, top + h + 5), caption, fill=(200, 200, 200))
+    return np.asarray(canvas)
+
+
+@dataclass
+class Comparison:
+    report: dict
+    image: np.ndarray  # the three panels side by side
+    render: RenderResult
+    raster: Raster
+
+
+def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camera | None = None,
+                  settings: RenderSettings | None = None) -> Comparison:
+    """Mesh the scene (or take `mesh` = (verts, faces)), render both ways, measure.
+
+    Distances are reported in scene units and in voxels of the grid that
+    `resolution` gives for this scene (for an existing mesh: the voxels it
+    would have been meshed with).
+    """
+    from .pipeline import _as_scene, mesh_scene, plan
+    from .render import Renderer, make_camera, settings_from_table, view_from_table
+
+    scene = _as_scene(scene)
+    resolution = resolution or scene.mesh.resolution
+    voxel = plan(scene, resolution).h
+    report: dict = {"resolution": resolution, "voxel_size": voxel}
+    if mesh is None:
+        result = mesh_scene(scene, resolution=resolution)
+        verts, faces = result.vertices, result.faces
+        report["mesh"] = {k: result.report[k] for k in ("triangles", "manifold", "genus",
+                                                        "components", "max_vertex_error")}
+    else:
+        verts, faces = (np.asarray(m) for m in mesh)
+        report["mesh"] = {"triangles": int(len(faces))}
+    settings = settings or settings_from_table(scene.render)
+    camera = camera or make_camera(scene.root, view_from_table(scene.render))
+    # Trace to a hundredth of a voxel, so that depth differences are the mesh's, not the
+    # tracer's (its default stops within half a pixel's footprint).
+    distance = float(np.linalg.norm(np.subtract(camera.position, camera.target))) or 1.0
+    settings = replace(settings, hit_tolerance=float(np.clip(0.01 * voxel / distance, 1e-6, 0.1)))
+    render = Renderer(scene.root).render(camera, settings)
+    raster = rasterize(verts, faces, camera, settings)
+    report["image"] = image_metrics(render, raster, voxel)
+    report["geometry"] = geometry_metrics(scene.root, verts, faces, voxel, hit_points(render))
+    report["camera"] = {"position": list(camera.position), "target": list(camera.target),
+                        "up": list(camera.up), "fov": camera.fov, "width": camera.width,
+                        "height": camera.height}
+    image = side_by_side([render.rgb, raster.rgb, difference_image(render, raster, voxel)],
+                         ["sphere-traced SDF", "mesh, rasterized (pyvista)", "depth difference"],
+                         caption="depth difference: white equal, blue mesh nearer, red mesh farther "
+                                 "(full colour at 2 voxels); magenta: only the SDF is hit, green: "
+                                 "only the mesh.  " + summary(report))
+    return Comparison(report=report, image=image, render=render, raster=raster)
+
+
+def summary(report: dict) -> str:
+    i, g = report["image"], report["geometry"]
+    parts = [f"IoU {i['silhouette_iou']:.4f}",
+             f"depth error mean {_fmt(i['depth_error_mean_voxels'])} / max "
+             f"{_fmt(i['depth_error_max_voxels'])} voxels",
+             f"normals {_fmt(i['normal_error_mean_degrees'])} deg mean",
+             f"Hausdorff {g['hausdorff_voxels']:.3f} voxels ({g['hausdorff']:.3g})",
+             f"RMS {g['rms_voxels']:.3f} voxels"]
+    if g.get("volume_error") is not None:
+        parts.append(f"volume {100 * g['volume_error']:+.3f}%")
+    return ", ".join(parts)
+
+
+def _fmt(x):
+    return "n/a" if x is None else f"{x:.3f}"

@@ -1,0 +1,98 @@
+"""Distances between points and triangle meshes (NumPy, vectorised)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The closest point of triangle (a[k], b[k], c[k]) to p[k], for every k.
+
+    Region tests on the barycentric coordinates: vertex, edge or face region.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3 = np.einsum("ij,ij->i", ab, bp)
+    d4 = np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5 = np.einsum("ij,ij->i", ab, cp)
+    d6 = np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inside = 1.0 / (va + vb + vc)
+        face = a + (vb * inside)[:, None] * ab + (vc * inside)[:, None] * ac
+        on_ab = a + (d1 / (d1 - d3))[:, None] * ab
+        on_ac = a + (d2 / (d2 - d6))[:, None] * ac
+        on_bc = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[:, None] * (c - b)
+    regions = [((d1 <= 0) & (d2 <= 0), a), ((d3 >= 0) & (d4 <= d3), b), ((d6 >= 0) & (d5 <= d6), c),
+               ((vc <= 0) & (d1 >= 0) & (d3 <= 0), on_ab), ((vb <= 0) & (d2 >= 0) & (d6 <= 0), on_ac),
+               ((va <= 0) & (d4 >= d3) & (d5 >= d6), on_bc)]
+    out = face.copy()
+    decided = np.zeros(len(p), dtype=bool)
+    for mask, point in regions:
+        pick = mask & ~decided
+        out[pick] = point[pick]
+        decided |= pick
+    return out
+
+
+def distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray,
+                     neighbours: int = 8, chunk: int = 20000) -> np.ndarray:
+    """Distance from each point to the nearest point of the mesh.
+
+    The candidates are the faces around the `neighbours` nearest vertices (a KD-tree):
+    exact whenever the closest triangle touches one of them, which holds for the
+    well-shaped triangles of marching cubes at any point nearer than a few edges.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(verts)
+    nf = len(faces)
+    incidence = csr_matrix((np.ones(3 * nf, dtype=np.int8),
+                            (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(len(verts), nf))
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk]
+        _, near = tree.query(p, k=min(neighbours, len(verts)))
+        near = near.reshape(len(p), -1)
+        rows, cand = [], []
+        for col in range(near.shape[1]):
+            sub = incidence[near[:, col]]
+            counts = np.diff(sub.indptr)
+            rows.append(np.repeat(np.arange(len(p)), counts))
+            cand.append(sub.indices)
+        rows, cand = np.concatenate(rows), np.concatenate(cand)
+        tri = faces[cand]
+        q = closest_on_triangles(p[rows], verts[tri[:, 0]], verts[tri[:, 1]], verts[tri[:, 2]])
+        dist = np.linalg.norm(q - p[rows], axis=1)
+        best = np.full(len(p), np.inf)
+        np.minimum.at(best, rows, dist)
+        out[s:s + chunk] = best
+    return out
+
+
+def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """`count` points spread over the faces, area-weighted, uniformly within each face."""
+    rng = np.random.default_rng(seed)
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    pick = rng.choice(len(faces), size=count, p=area / area.sum())
+    u, v = rng.random(count), rng.random(count)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    return a[pick] + u[:, None] * (b[pick] - a[pick]) + v[:, None] * (c[pick] - a[pick])
+
+
+def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float = 1e-4) -> np.ndarray:
+    """Newton steps p <- p - f(p) grad f / |grad f|^2, onto f = 0 (gradient by central differences)."""
+    p = points.copy()
+    for _ in range(steps):
+        f = evaluate(p)
+        grad = np.stack([(evaluate(p + eps * e) - evaluate(p - eps * e)) / (2 * eps)
+                         for e in np.eye(3)], axis=1)
+        g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-12)
+        p -= (f / g2)[:, None] * grad
+    return p

@@ -1,0 +1,108 @@
+"""`sdfmesh simulate`: drop spheres onto a scene; write the motion and/or a GIF of it.
+
+    sdfmesh simulate examples/menger.toml --balls 200 --seconds 4 -o drop.gif
+    sdfmesh simulate examples/menger.toml --balls 200 --seconds 4 --trajectory drop.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from .errors import UsageError
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    s = subparsers.add_parser("simulate", help="drop spheres onto a scene: trajectories (.npz) "
+                                               "and/or a sphere-traced GIF")
+    s.add_argument("scene", help="scene file (.toml)")
+    s.add_argument("--balls", type=int, default=200, help="number of spheres (default 200)")
+    s.add_argument("--seconds", type=float, default=4.0, help="simulated time (default 4)")
+    s.add_argument("--trajectory", metavar="F.npz",
+                   help="write time (T,), position and velocity (T, N, 3), radius and mass (N,)")
+    s.add_argument("-o", "--output", metavar="F.gif", help="write a sphere-traced GIF of the drop")
+    s.add_argument("--restitution", type=float, default=0.5,
+                   help="share of the normal speed kept in a bounce, 0..1 (default 0.5)")
+    s.add_argument("--friction", type=float, default=0.3, help="Coulomb friction, >= 0 (default 0.3)")
+    s.add_argument("--dt", type=float, default=1 / 240, help="time step in seconds (default 1/240)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the starting positions (default 0)")
+    s.add_argument("--radius", type=float,
+                   help="sphere radius (default: 2.5%% of the scene's width)")
+    s.add_argument("--fps", type=float, default=24.0,
+                   help="frames recorded per second, in the trajectory and the GIF (default 24)")
+    s.add_argument("--width", type=int, default=480, help="GIF width in pixels (default 480)")
+    s.add_argument("--height", type=int, default=360, help="GIF height in pixels (default 360)")
+    s.add_argument("--no-ball-collisions", action="store_true",
+                   help="spheres pass through one another (faster)")
+    s.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scene value, e.g. --set sdf.level=2 (repeatable)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+    return s
+
+
+def _at_least(flag: str, value, low, open_=False):
+    if value is None:
+        return
+    if not math.isfinite(value) or value < low or (open_ and value == low):
+        raise UsageError(f"{flag}: must be {'>' if open_ else '>='} {low:g}, got {value:g}")
+
+
+def check_args(args):
+    """Refuse bad flags with their names, before any work."""
+    if args.balls < 1:
+        raise UsageError(f"--balls: must be >= 1, got {args.balls}")
+    _at_least("--seconds", args.seconds, 0, open_=True)
+    _at_least("--dt", args.dt, 0, open_=True)
+    _at_least("--friction", args.friction, 0)
+    _at_least("--radius", args.radius, 0, open_=True)
+    _at_least("--fps", args.fps, 0, open_=True)
+    if not 0 <= args.restitution <= 1:
+        raise UsageError(f"--restitution: must be in [0, 1], got {args.restitution:g}")
+    if args.dt > args.seconds:
+        raise UsageError(f"--dt: must be <= --seconds ({args.seconds:g}), got {args.dt:g}")
+    for flag in ("width", "height"):
+        if getattr(args, flag) < 1:
+            raise UsageError(f"--{flag}: must be >= 1, got {getattr(args, flag)}")
+    if not args.trajectory and not args.output:
+        raise UsageError("nothing to write: give --trajectory F.npz and/or -o F.gif")
+    from .export import check_output_path
+
+    if args.trajectory:
+        check_output_path(args.trajectory, {".npz": "npz"})
+    if args.output:
+        check_output_path(args.output, {".gif": "gif"})
+
+
+def record_every(fps: float, dt: float) -> int:
+    return max(1, round(1 / (fps * dt)))
+
+
+def run(args) -> int:
+    from .progress import Progress
+    from .scene import load_scene
+    from .simulate import SimulationSettings, drop, render_frames, simulate
+
+    check_args(args)
+    scene = load_scene(args.scene, args.set)
+    settings = SimulationSettings(restitution=args.restitution, friction=args.friction, dt=args.dt,
+                                  ball_collisions=not args.no_ball_collisions)
+    balls = drop(scene, args.balls, seed=args.seed, radius=args.radius)
+    progress = Progress(enabled=False if args.quiet else None)
+    every = record_every(args.fps, args.dt)
+    track = simulate(scene, balls, args.seconds, settings, record_every=every, progress=progress)
+    written = []
+    if args.trajectory:
+        track.save(args.trajectory)
+        written.append(f"{args.trajectory} ({len(track.time)} frames)")
+    if args.output:
+        from .render import write_gif
+
+        frames = render_frames(scene, track, args.width, args.height, progress)
+        write_gif(args.output, frames, fps=1 / (every * args.dt))
+        written.append(f"{args.output} ({len(frames)} frames, {args.width}x{args.height})")
+    if not args.quiet:
+        print(f"wrote {' and '.join(written)}: {args.balls:,} spheres of radius "
+              f"{float(track.radius[0]):.4g}, {track.time[-1]:.3g} s in steps of {args.dt:.4g} s"
+              f" from {Path(args.scene).name}")
+    return 0

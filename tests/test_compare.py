@@ -1,0 +1,100 @@
+"""The mesh against the SDF: one camera model, and measurements with known answers."""
+
+import numpy as np
+import pytest
+
+import sdfmesh
+from sdfmesh import nodes as n
+from sdfmesh.camera import Camera
+from sdfmesh.compare import compare_scene, geometry_metrics, image_metrics, rasterize
+from sdfmesh.render import Renderer, RenderSettings
+
+pytestmark = pytest.mark.device
+CAMERA = Camera(position=(1.6, 1.1, 2.6), target=(0.05, -0.03, 0.0), fov=40, width=120, height=90)
+
+
+def analytic_sphere_hits(camera, radius, centre=(0, 0, 0)):
+    origins, directions = camera.rays()
+    oc = np.asarray(origins, dtype=float) - centre
+    b = np.einsum("...i,...i", oc, directions)
+    c = np.einsum("...i,...i", oc, oc) - radius ** 2
+    return b * b - c >= 0
+
+
+def edge_band(mask):
+    """Pixels within one pixel (8-neighbourhood) of the mask's boundary."""
+    padded = np.pad(mask, 1, mode="edge")
+    h, w = mask.shape
+    shifted = [padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    return np.any([s != mask for s in shifted], axis=0)
+
+
+def test_both_renderers_frame_a_sphere_to_the_pixel():
+    sphere = n.Sphere(radius=0.8)
+    result = sdfmesh.mesh_scene(sphere, resolution=160)
+    traced = Renderer(sphere).render(CAMERA, RenderSettings(hit_tolerance=1e-5))
+    raster = rasterize(result.vertices, result.faces, CAMERA)
+    truth = analytic_sphere_hits(CAMERA, 0.8)
+    band = edge_band(truth)
+    for name, mask in (("tracer", traced.hit), ("pyvista", raster.hit)):
+        wrong = mask != truth
+        assert np.all(band[wrong]), f"{name} disagrees with the analytic silhouette off its edge"
+    assert np.all(band[traced.hit != raster.hit])
+    assert image_metrics(traced, raster, result.grid.h)["silhouette_iou"] > 0.98
+
+
+def test_hausdorff_shrinks_with_the_voxel_size():
+    sphere = n.Sphere(radius=0.8)
+    errors = []
+    for res in (24, 48, 96):
+        c = compare_scene(sphere, resolution=res, camera=CAMERA)
+        errors.append((c.report["geometry"]["hausdorff"], c.report["geometry"]["hausdorff_voxels"]))
+    scene_units = [e[0] for e in errors]
+    # Marching cubes on a smooth surface: vertex error O(h^2), so halving h should at
+    # least halve the error in scene units (measured: about a quarter).
+    assert scene_units[1] < 0.5 * scene_units[0] and scene_units[2] < 0.5 * scene_units[1]
+    assert errors[2][1] < errors[0][1]  # and in voxels it shrinks too
+
+
+def test_a_mesh_moved_by_one_voxel_is_one_voxel_off():
+    sphere = n.Sphere(radius=0.8)
+    meshed = sdfmesh.mesh_scene(sphere, resolution=64)
+    h = meshed.grid.h
+    moved = meshed.vertices + np.array([h, 0, 0])
+    g = geometry_metrics(sphere, moved, meshed.faces, h, surface_points=None)
+    assert g["mesh_to_sdf_max_voxels"] == pytest.approx(1.0, abs=0.05)
+    c = compare_scene(sphere, resolution=64, mesh=(moved, meshed.faces), camera=CAMERA)
+    assert c.report["geometry"]["hausdorff_voxels"] == pytest.approx(1.0, abs=0.05)
+    assert c.report["geometry"]["sdf_to_mesh_max_voxels"] == pytest.approx(1.0, abs=0.1)
+
+
+def test_a_hole_in_the_mesh_is_caught_by_the_images():
+    sphere = n.Sphere(radius=0.8)
+    meshed = sdfmesh.mesh_scene(sphere, resolution=64)
+    v, f = meshed.vertices, meshed.faces
+    facing = 0.8 * np.asarray(CAMERA.position) / np.linalg.norm(CAMERA.position)
+    centres = v[f].mean(axis=1)
+    holed = f[np.linalg.norm(centres - facing, axis=1) > 0.25]  # a hole facing the camera
+    whole = compare_scene(sphere, resolution=64, mesh=(v, f), camera=CAMERA).report["image"]
+    broken = compare_scene(sphere, resolution=64, mesh=(v, holed), camera=CAMERA).report["image"]
+    # Through the hole the rasterizer sees the far inside of the sphere: far behind the SDF.
+    assert whole["depth_error_max_voxels"] < 3
+    assert broken["depth_error_max_voxels"] > 20
+    assert broken["disagree_fraction"] > whole["disagree_fraction"] + 0.01
+
+
+def test_a_missing_part_is_caught_by_the_silhouette():
+    pair = n.Union(n.Sphere(radius=0.5).translate((-0.6, 0, 0)), n.Sphere(radius=0.5).translate((0.6, 0, 0)))
+    meshed = sdfmesh.mesh_scene(pair, resolution=64)
+    v, f = meshed.vertices, meshed.faces
+    one_part = f[v[f[:, 0], 0] < 0]
+    report = compare_scene(pair, resolution=64, mesh=(v, one_part), camera=CAMERA).report["image"]
+    assert report["silhouette_iou"] < 0.7
+    assert report["silhouette_disagree_pixels"] > 500
+
+
+def test_volume_and_area_are_held_to_closed_forms():
+    c = compare_scene(n.Torus(major_radius=0.7, minor_radius=0.25), resolution=96, camera=CAMERA)
+    g = c.report["geometry"]
+    assert g["analytic_volume"] == pytest.approx(2 * np.pi ** 2 * 0.7 * 0.25 ** 2)
+    assert abs(g["volume_error"]) < 0.01 and abs(g["area_error"]) < 0.01
