@@ -1,4 +1,4 @@
-"""`sdfmesh mesh | info | devices | simulate`.
+"""`sdfmesh mesh | info | devices | compare | simulate`.
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
@@ -46,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("devices", help="list the OpenCL devices sdfmesh can use")
 
-    from . import simulate_cli
+    from . import compare_cli, simulate_cli
+    compare_cli.add_parser(sub)
     simulate_cli.add_parser(sub)
     return p
 
@@ -189,13 +190,20 @@ def cmd_devices(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from .compare_cli import run
+
+    return run(args)
+
+
 def cmd_simulate(args) -> int:
     from .simulate_cli import run
 
     return run(args)
 
 
-COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "simulate": cmd_simulate}
+COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "compare": cmd_compare,
+            "simulate": cmd_simulate}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -41,7 +41,17 @@ class Raster:
         return np.isfinite(self.depth)
 
 
+def _offscreen_vtk():
+    """Off screen, VTK tries an X display first and warns on stderr when there is none;
+    where no display is set, go straight to EGL (an environment choice the user can override)."""
+    import os
+
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
 def _polydata(verts, faces):
+    _offscreen_vtk()
     import pyvista as pv
 
     cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces.astype(np.int64)]).ravel()
@@ -49,6 +59,7 @@ def _polydata(verts, faces):
 
 
 def _plotter(camera: Camera):
+    _offscreen_vtk()
     import pyvista as pv
 
     plotter = pv.Plotter(off_screen=True, window_size=(camera.width, camera.height))

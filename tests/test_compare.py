@@ -98,3 +98,26 @@ def test_volume_and_area_are_held_to_closed_forms():
     g = c.report["geometry"]
     assert g["analytic_volume"] == pytest.approx(2 * np.pi ** 2 * 0.7 * 0.25 ** 2)
     assert abs(g["volume_error"]) < 0.01 and abs(g["area_error"]) < 0.01
+
+
+def test_compare_command_writes_the_picture_and_report(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from PIL import Image
+
+    from sdfmesh import cli
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    out, report = tmp_path / "c.png", tmp_path / "c.json"
+    code = cli.main(["compare", str(examples / "menger.toml"), "--set", "sdf.level=1",
+                     "--resolution", "40", "--width", "96", "--height", "72", "-o", str(out),
+                     "--report", str(report)])
+    assert code == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    r = json.loads(report.read_text())
+    assert r["mesh"]["genus"] == 5 and 0.9 < r["image"]["silhouette_iou"] <= 1
+    assert Image.open(out).size[0] == 3 * 96 + 2 * 8  # three panels
+    assert cli.main(["compare", str(examples / "menger.toml"), "--mesh", str(tmp_path / "no.glb"),
+                     "-o", str(out)]) == 2
+    assert "--mesh: no such file" in capsys.readouterr().err
