@@ -156,24 +156,45 @@ def finite_bounds(lo, hi, half: float = UNBOUNDED_HALF_SIZE) -> tuple[np.ndarray
 
 def frame_bounds(lo, hi, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT,
                  fov: float = DEFAULT_FOV, direction=DEFAULT_VIEW_DIRECTION,
-                 up=(0.0, 1.0, 0.0), target=None, position=None) -> Camera:
-    """A camera that sees the whole box (lo, hi): its bounding sphere fits the narrower field of view.
+                 up=(0.0, 1.0, 0.0), target=None, position=None, margin: float = 0.92) -> Camera:
+    """A camera that sees the whole box (lo, hi): every corner projects inside the
+    central `margin` of the image, and the nearest distance that does so is taken.
 
-    `direction` points from the box centre toward the camera; an explicit
-    `target` or `position` is kept and the other is chosen to frame the box.
+    `direction` points from the target (default: the box centre) toward the
+    camera.  An explicit `position` is kept as it is (only aimed at the target).
+    Infinite sides are first made finite by `finite_bounds`.
     """
     lo, hi = finite_bounds(lo, hi)
-    centre = (lo + hi) / 2
-    radius = float(np.linalg.norm(hi - lo) / 2) or 1.0
-    half_v = math.radians(fov) / 2
-    half_h = math.atan(math.tan(half_v) * width / height)
-    distance = 1.05 * radius / math.sin(min(half_v, half_h))  # a 5% margin around the sphere
-    target = centre if target is None else np.asarray(target, dtype=float)
+    target = (lo + hi) / 2 if target is None else np.asarray(target, dtype=float)
     if position is None:
-        d = np.asarray(direction, dtype=float)
-        position = target + d / np.linalg.norm(d) * distance
+        position = target + _framing_distance(lo, hi, target, direction, up, fov, width / height,
+                                              margin) * _unit(direction)
     return Camera(position=tuple(map(float, position)), target=tuple(map(float, target)),
                   up=tuple(map(float, up)), fov=fov, width=width, height=height)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+def _framing_distance(lo, hi, target, direction, up, fov, aspect, margin) -> float:
+    """The least distance D along `direction` from which all corners fit the field of view.
+
+    A corner c (relative to the target) has view depth D - c.w and lateral offsets
+    c.right, c.up; it fits when |c.right| <= margin tan_x (D - c.w), likewise for up.
+    """
+    w = _unit(direction)
+    probe = Camera(position=tuple(target + w), target=tuple(target), up=tuple(up), fov=fov)
+    right, up_ortho, _ = probe.basis()
+    tan_y = math.tan(math.radians(fov) / 2) * margin
+    tan_x = tan_y * aspect
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])]) - target
+    along = corners @ w
+    need = along + np.maximum(np.abs(corners @ right) / tan_x, np.abs(corners @ up_ortho) / tan_y)
+    # Never inside the box, whatever the field of view.
+    return float(max(need.max(), 1.05 * along.max(), 1e-6))
 
 
 # -- validation shared with the render settings ---------------------------------------

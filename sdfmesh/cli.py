@@ -1,4 +1,4 @@
-"""`sdfmesh mesh | info | devices | compare | simulate`.
+"""`sdfmesh mesh | info | devices | render | compare | simulate`.
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
@@ -46,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("devices", help="list the OpenCL devices sdfmesh can use")
 
-    from . import compare_cli, simulate_cli
+    from . import compare_cli, render_cli, simulate_cli
+    render_cli.add_parser(sub)
     compare_cli.add_parser(sub)
     simulate_cli.add_parser(sub)
     return p
@@ -190,6 +191,12 @@ def cmd_devices(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from .render_cli import run
+
+    return run(args)
+
+
 def cmd_compare(args) -> int:
     from .compare_cli import run
 
@@ -202,8 +209,8 @@ def cmd_simulate(args) -> int:
     return run(args)
 
 
-COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "compare": cmd_compare,
-            "simulate": cmd_simulate}
+COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "render": cmd_render,
+            "compare": cmd_compare, "simulate": cmd_simulate}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -110,7 +110,8 @@ def _light_from_table(table: dict, path: str) -> Light:
     known = {f.name for f in fields(Light)}
     for key in table:
         if key not in known:
-            raise SceneError(f"{path}.{key}", f"unknown light setting (known: {', '.join(sorted(known))})")
+            raise SceneError(f"{path}.{key}",
+                             f"unknown light setting (known: {', '.join(sorted(known))})")
     probe = Light.__new__(Light)  # validate with this light's path before building it
     for f in fields(Light):
         object.__setattr__(probe, f.name, table.get(f.name, f.default))
@@ -131,10 +132,6 @@ def _validate_light(light: Light, path: str):
     object.__setattr__(light, "color", _colour(light.color, f"{path}.color"))
     object.__setattr__(light, "intensity", _number_at_least(0)(light.intensity, f"{path}.intensity"))
     object.__setattr__(light, "shadows", _boolean(light.shadows, f"{path}.shadows"))
-
-
-def _finite_vec3(value, path):
-    return check_vec3(value, path)
 
 
 def _rates(value, path):
@@ -163,9 +160,10 @@ class Light:
         _validate_light(self, "light")
 
 
+# A warm key light from the upper left (it casts the shadows) and a cool fill from the right.
 DEFAULT_LIGHTS = (
-    Light(direction=(0.45, 1.0, 0.3), color=(1.0, 0.96, 0.9), intensity=1.0),
-    Light(direction=(-0.6, 0.25, -0.45), color=(0.6, 0.7, 1.0), intensity=0.25, shadows=False),
+    Light(direction=(-0.5, 1.0, 0.6), color=(1.0, 0.96, 0.9), intensity=1.0),
+    Light(direction=(0.8, 0.3, -0.2), color=(0.6, 0.7, 1.0), intensity=0.3, shadows=False),
 )
 
 
@@ -197,7 +195,7 @@ class RenderSettings:
     color_rates: tuple[float, float, float] = (0.9, 1.3, 1.7)   # radians per unit of time
     color_phases: tuple[float, float, float] = (2.2, 1.6, 0.9)
     supersample: int = 1           # n: n x n samples per pixel
-    max_steps: int = 256
+    max_steps: int | None = None   # None: auto_max_steps(L), more for shapes with L > 1
     hit_tolerance: float | None = None  # relative to distance; None: half a pixel
     max_distance: float | None = None   # None: from the camera and the scene bounds
 
@@ -238,9 +236,9 @@ _CHECKS = {
     "texture_seed": _whole(0, 2 ** 24 - 1),
     "time": _optional(lambda v, p: check_number(v, p)),
     "color_rates": _rates,
-    "color_phases": _finite_vec3,
+    "color_phases": check_vec3,
     "supersample": _whole(1, 8),
-    "max_steps": _whole(1, 100000),
+    "max_steps": _optional(_whole(1, 100000)),
     "hit_tolerance": _optional(_number_at_least(1e-6, high=0.1)),
     "max_distance": _optional(_number_at_least(0, open_=True)),
 }
@@ -297,9 +295,10 @@ def make_camera(root: Node, view: dict | None = None) -> Camera:
         raise UsageError(f"unknown camera values: {', '.join(view)}")
     try:
         return frame_bounds(lo, hi, width, height, fov, up=up, target=target, position=position)
-    except SceneError as e:  # name the scene's key, not the camera's field
-        key = {"camera.position": "render.camera"}.get(e.path, e.path.replace("camera.", "render."))
-        raise SceneError(key, e.message) from None
+    except SceneError as e:  # name the [render] key (camera = position), not the Camera field
+        field_name = e.path.removeprefix("camera.")
+        key = "camera" if field_name == "position" else field_name
+        raise SceneError(f"render.{key}", e.message) from None
 
 
 # -- results -----------------------------------------------------------------------------
@@ -406,7 +405,8 @@ class Renderer:
              st.ambient, st.diffuse, st.specular, st.shininess, st.softness, st.reflectivity,
              st.ao_strength, ao_distance, st.texture, st.texture_frequency, 2.0 ** -st.texture_hurst],
             st.base_color(), st.background]).astype(np.float32)
-        i = np.array([camera.width, camera.height, st.max_steps, SHADOW_MODES.index(st.shadows),
+        steps = st.max_steps or auto_max_steps(self.lipschitz)
+        i = np.array([camera.width, camera.height, steps, SHADOW_MODES.index(st.shadows),
                       st.reflection_depth, int(st.ao), st.texture_octaves if st.texture > 0 else 0,
                       st.texture_seed, st.supersample, len(st.lights)], dtype=np.int32)
         lights = np.zeros((max(1, len(st.lights)), 8), dtype=np.float32)  # no empty buffer
@@ -416,6 +416,12 @@ class Renderer:
             row[4:7] = np.asarray(light.color) * light.intensity
             row[7] = 1 if light.shadows else 0
         return s, i, lights.ravel()
+
+
+def auto_max_steps(lipschitz: float) -> int:
+    """Steps of d / L shrink with L: a grazing ray near an fBM surface needs about L times
+    as many.  256 for L = 1; 100 L up to 10000 beyond."""
+    return int(max(256, min(10000, math.ceil(100 * lipschitz))))
 
 
 def default_tolerance(camera: Camera, supersample: int = 1) -> float:

@@ -1,0 +1,330 @@
+// Sphere tracer.  The generated scene_sdf() (and nodes/noise.cl, for the
+// lighting texture) is pasted above this file.
+//
+// One work-item traces a 4 x 4 tile of pixels as one packet of LANES = 16 rays:
+// every step evaluates scene_sdf() on 16 points at once, which PoCL turns into
+// SIMD code.  Lanes that are done are masked, and the packet stops when all of
+// them are.  A compact tile keeps the 16 rays close, so they finish together.
+
+// -- settings: sdfmesh/render.py packs them in this order ---------------------
+#define S_ORIGIN 0       // camera position (3)
+#define S_FORWARD 3      // unit view direction (3)
+#define S_RIGHT 6        // right * tan(fov / 2) * aspect (3)
+#define S_UP 9           // up * tan(fov / 2) (3)
+#define S_BOX_LO 12      // rays are clipped to this box (3); may be infinite
+#define S_BOX_HI 15      // (3)
+#define S_MAX_DIST 18    // no ray goes further than this
+#define S_INV_L 19       // 1 / Lipschitz bound: the step is d / L
+#define S_HIT_TOL 20     // a hit is d < HIT_TOL * t ...
+#define S_MIN_TOL 21     // ... or d < MIN_TOL near the camera
+#define S_AMBIENT 22
+#define S_DIFFUSE 23
+#define S_SPECULAR 24
+#define S_SHININESS 25
+#define S_SOFTNESS 26    // k in the soft shadow min(k h / t)
+#define S_REFLECT 27     // reflection coefficient
+#define S_AO_STRENGTH 28
+#define S_AO_DIST 29     // AO samples reach this far along the normal
+#define S_TEX_STRENGTH 30
+#define S_TEX_FREQ 31
+#define S_TEX_GAIN 32
+#define S_COLOR 33       // linear base colour (3)
+#define S_BACKGROUND 36  // linear background colour (3)
+
+#define I_WIDTH 0
+#define I_HEIGHT 1
+#define I_MAX_STEPS 2
+#define I_SHADOWS 3      // 0 none, 1 hard, 2 soft
+#define I_BOUNCES 4      // reflection depth
+#define I_AO 5           // 0 off, 1 on
+#define I_TEX_OCTAVES 6  // 0: no lighting texture
+#define I_TEX_SEED 7
+#define I_SUPERSAMPLE 8  // n: n x n sub-pixels
+#define I_LIGHTS 9       // number of lights
+
+#define LIGHT_STRIDE 8   // kind (0 direction, 1 point), x, y, z, r, g, b, casts shadows (0/1)
+
+// Per-pixel status, as render.py reads it.
+#define ST_MISS 0
+#define ST_HIT 1
+#define ST_OUT_OF_STEPS 2
+#define ST_STARTED_INSIDE 4  // a flag: the ray began inside the solid
+
+typedef struct { vreal x, y, z; } v3;
+
+inline v3 v3make(vreal x, vreal y, vreal z) { v3 r = {x, y, z}; return r; }
+inline v3 v3load(__global const real *s) { return v3make((vreal)s[0], (vreal)s[1], (vreal)s[2]); }
+inline v3 v3add(v3 a, v3 b) { return v3make(a.x + b.x, a.y + b.y, a.z + b.z); }
+inline v3 v3sub(v3 a, v3 b) { return v3make(a.x - b.x, a.y - b.y, a.z - b.z); }
+inline v3 v3scale(v3 a, vreal s) { return v3make(a.x * s, a.y * s, a.z * s); }
+inline v3 v3mul(v3 a, v3 b) { return v3make(a.x * b.x, a.y * b.y, a.z * b.z); }
+inline v3 v3fma(v3 a, vreal s, v3 b) { return v3make(a.x * s + b.x, a.y * s + b.y, a.z * s + b.z); }
+inline vreal v3dot(v3 a, v3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline v3 v3normalize(v3 a) { return v3scale(a, rsqrt(fmax(v3dot(a, a), (vreal)1e-30f))); }
+inline v3 v3where(vmask m, v3 a, v3 b) {
+    return v3make(where(m, a.x, b.x), where(m, a.y, b.y), where(m, a.z, b.z));
+}
+inline vreal sdf_at(v3 p, __global const real *P) { return scene_sdf(p.x, p.y, p.z, P); }
+
+inline vreal hit_tolerance(vreal t, __global const real *S) {
+    return fmax(S[S_HIT_TOL] * t, (vreal)S[S_MIN_TOL]);
+}
+
+// The part [t0, t1] of each ray inside the clip box and the distance limit.
+// Infinite box sides give infinite slab ends; fmin/fmax drop the NaN of 0/0.
+inline void clip_to_box(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1) {
+    vreal ix = 1 / d.x, iy = 1 / d.y, iz = 1 / d.z;
+    vreal ax = (S[S_BOX_LO] - o.x) * ix, bx = (S[S_BOX_HI] - o.x) * ix;
+    vreal ay = (S[S_BOX_LO + 1] - o.y) * iy, by = (S[S_BOX_HI + 1] - o.y) * iy;
+    vreal az = (S[S_BOX_LO + 2] - o.z) * iz, bz = (S[S_BOX_HI + 2] - o.z) * iz;
+    vreal near = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmax(fmin(az, bz), (vreal)0));
+    vreal far = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmin(fmax(az, bz), (vreal)S[S_MAX_DIST]));
+    *t0 = near;
+    *t1 = far;
+}
+
+// Sphere-trace the live lanes from t0 to t1, stepping d / L so that a shape
+// with L > 1 is never stepped through.  With `exit_first`, a lane that starts
+// inside the solid first marches out of it (the solid around the camera is cut
+// away instead of filling the image) and only then looks for a surface.
+inline vreal trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
+                   __global const real *P, __global const real *S, int max_steps,
+                   vmask *hit, vmask *out_of_steps, vmask *started_inside) {
+    real inv_l = S[S_INV_L];
+    vmask active = live & (t < t1);
+    vmask found = (vmask)0;
+    vmask inside = (vmask)0;
+    for (int i = 0; i < max_steps && any(active); i++) {
+        vreal dist = sdf_at(v3fma(d, t, o), P);
+        vreal tol = hit_tolerance(t, S);
+        if (i == 0 && exit_first) {  // only a ray from the camera itself (t = 0)
+            inside = active & (dist < 0) & (t <= 0);
+            *started_inside = inside;
+        }
+        // Leaving the solid: keep stepping until clear of its surface.
+        inside &= dist < 4 * tol;
+        vmask now = active & ~inside & (dist < tol);
+        found |= now;
+        active &= ~now;
+        vreal step = where(inside, fmax(fabs(dist), tol), dist) * inv_l;
+        t = where(active, t + step, t);
+        active &= t < t1;
+    }
+    *hit = found;
+    *out_of_steps = active;
+    return t;
+}
+
+// Unit gradient of the SDF by tetrahedral differences: four evaluations at
+// p + h k for k = (1,-1,-1), (-1,-1,1), (-1,1,-1), (1,1,1).  A loop, so that the
+// scene is inlined once here, not four times (PoCL build time grows with it).
+inline v3 surface_normal(v3 p, vreal h, __global const real *P) {
+    v3 g = v3make(0, 0, 0);
+    for (int k = 0; k < 4; k++) {
+        real kx = (k == 0 || k == 3) ? 1 : -1;
+        real ky = (k >= 2) ? 1 : -1;
+        real kz = (k == 1 || k == 3) ? 1 : -1;
+        vreal d = scene_sdf(p.x + kx * h, p.y + ky * h, p.z + kz * h, P);
+        g = v3add(g, v3make(kx * d, ky * d, kz * d));
+    }
+    return v3normalize(g);
+}
+
+// 1 where the light is seen from p, 0 where the solid blocks it.  Soft shadows
+// darken by the closest approach h of the shadow ray at distance t: min(k h / t).
+inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, __global const real *P,
+                              __global const real *S, const int soft, int max_steps) {
+    real inv_l = S[S_INV_L], k = S[S_SOFTNESS];
+    vreal lit = (vreal)1;
+    vreal t = hit_tolerance((vreal)0, S);
+    vreal b0, b1;
+    clip_to_box(p, l, S, &b0, &b1);
+    t1 = fmin(t1, b1);
+    vmask active = live & (t < t1);
+    for (int i = 0; i < max_steps && any(active); i++) {
+        vreal h = sdf_at(v3fma(l, t, p), P);
+        vmask blocked = active & (h < hit_tolerance(t, S));
+        lit = where(blocked, (vreal)0, lit);
+        if (soft) lit = where(active, fmin(lit, k * h * inv_l / t), lit);
+        active &= ~blocked;
+        t = where(active, t + fmax(h * inv_l, (vreal)S[S_MIN_TOL]), t);
+        active &= t < t1;
+    }
+    return clamp(lit, (vreal)0, (vreal)1);
+}
+
+// Ambient occlusion: how far the SDF falls short of the distance along the normal.
+inline vreal ambient_occlusion(v3 p, v3 n, __global const real *P, __global const real *S) {
+    real reach = S[S_AO_DIST];
+    vreal missing = 0;
+    real weight = 1, total = 0;
+    for (int i = 1; i <= 5; i++) {
+        real h = reach * i / 5;
+        vreal d = sdf_at(v3fma(n, (vreal)h, p), P);
+        missing += weight * fmax((vreal)h - d, (vreal)0);
+        total += weight * h;
+        weight *= 0.6f;
+    }
+    return clamp(1 - S[S_AO_STRENGTH] * missing / total, (vreal)0, (vreal)1);
+}
+
+// The fBM texture on the lighting: 1 - s + s * (value in [0, 1]).
+inline vreal lighting_texture(v3 p, __global const real *S, __global const int *I) {
+    if (I[I_TEX_OCTAVES] == 0) return (vreal)1;
+    real f = S[S_TEX_FREQ], s = S[S_TEX_STRENGTH];
+    vreal n = fbm(p.x * f, p.y * f, p.z * f, I[I_TEX_OCTAVES], S[S_TEX_GAIN], (uint)I[I_TEX_SEED]);
+    return 1 - s + s * (0.5f + 0.5f * n);
+}
+
+// Phong lighting at hit points p with normal n, seen along d (toward p).
+inline v3 shade(v3 p, v3 n, v3 d, vreal t, vmask live, __global const real *P,
+                __global const real *S, __global const int *I, __global const real *lights) {
+    v3 base = v3load(S + S_COLOR);
+    vreal texture = lighting_texture(p, S, I);
+    vreal occlusion = I[I_AO] ? ambient_occlusion(p, n, P, S) : (vreal)1;
+    v3 colour = v3scale(base, S[S_AMBIENT] * texture * occlusion);
+    // Secondary rays start off the surface so that they do not hit it at once.
+    v3 start = v3fma(n, 2 * hit_tolerance(t, S), p);
+    for (int k = 0; k < I[I_LIGHTS]; k++) {
+        __global const real *light = lights + k * LIGHT_STRIDE;
+        v3 light_xyz = v3load(light + 1);
+        v3 rgb = v3load(light + 4);
+        v3 l;
+        vreal reach;
+        if (light[0] == 0) {  // a direction toward the light
+            l = v3normalize(light_xyz);
+            reach = (vreal)S[S_MAX_DIST];
+        } else {              // a point light
+            v3 to_light = v3sub(light_xyz, p);
+            reach = sqrt(v3dot(to_light, to_light));
+            l = v3scale(to_light, 1 / fmax(reach, (vreal)1e-20f));
+        }
+        vreal facing = fmax(v3dot(n, l), (vreal)0);
+        vmask lit = live & (facing > 0);
+        if (!any(lit)) continue;
+        vreal seen = (I[I_SHADOWS] && light[7] != 0) ? light_visibility(start, l, reach, lit, P, S, I[I_SHADOWS] == 2,
+                                                     I[I_MAX_STEPS])
+                                  : (vreal)1;
+        v3 half_way = v3normalize(v3sub(l, d));
+        vreal spec = where(lit, pow(fmax(v3dot(n, half_way), (vreal)0), (vreal)S[S_SHININESS]),
+                           (vreal)0);
+        vreal strength = seen * texture;
+        v3 diffuse = v3scale(base, S[S_DIFFUSE] * facing);
+        v3 term = v3add(diffuse, v3make((vreal)S[S_SPECULAR] * spec, (vreal)S[S_SPECULAR] * spec,
+                                        (vreal)S[S_SPECULAR] * spec));
+        colour = v3add(colour, v3scale(v3mul(term, rgb), strength));
+    }
+    return colour;
+}
+
+inline vreal srgb_encode(vreal c) {
+    c = clamp(c, (vreal)0, (vreal)1);
+    return where(c <= 0.0031308f, 12.92f * c, 1.055f * pow(c, (vreal)(1 / 2.4f)) - 0.055f);
+}
+
+// The primary ray through pixel-space position (px, py) and its reflections.
+// Returns the linear colour; the first hit's distance, normal and status go to
+// *t_hit, *normal and *status.
+inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
+                   __global const real *S, __global const int *I, __global const real *lights,
+                   vreal *t_hit, v3 *normal, int16 *status) {
+    real w = I[I_WIDTH], h = I[I_HEIGHT];
+    vreal ndc_x = 2 * px / w - 1;
+    vreal ndc_y = 1 - 2 * py / h;
+    v3 o = v3load(S + S_ORIGIN);
+    v3 d = v3normalize(v3add(v3load(S + S_FORWARD),
+                             v3add(v3scale(v3load(S + S_RIGHT), ndc_x),
+                                   v3scale(v3load(S + S_UP), ndc_y))));
+    v3 background = v3load(S + S_BACKGROUND);
+    v3 colour = v3make(0, 0, 0);
+    vreal weight = 1;
+    real k = S[S_REFLECT];
+    int bounces = I[I_BOUNCES];
+    for (int bounce = 0; bounce <= bounces; bounce++) {
+        vreal t0, t1;
+        clip_to_box(o, d, S, &t0, &t1);
+        vmask hit, stuck, inside = (vmask)0;
+        vreal t = trace(o, d, t0, t1, live, bounce == 0, P, S, I[I_MAX_STEPS], &hit, &stuck, &inside);
+        v3 p = v3fma(d, t, o);
+        v3 n = any(hit) ? surface_normal(p, hit_tolerance(t, S), P) : v3make(0, 0, 0);
+        if (bounce == 0) {
+            *t_hit = t;
+            *normal = n;
+            *status = where(hit, (int16)ST_HIT, where(stuck, (int16)ST_OUT_OF_STEPS, (int16)ST_MISS))
+                      | (inside & (int16)ST_STARTED_INSIDE);
+        }
+        vmask missed = live & ~hit;
+        colour = v3add(colour, v3scale(background, where(missed, weight, (vreal)0)));
+        if (!any(hit)) break;
+        // A surface keeps (1 - k) of what reaches it and reflects k, except at the
+        // last bounce, which keeps everything.
+        real keep = bounce < bounces ? 1 - k : 1;
+        v3 c = shade(p, n, d, t, hit, P, S, I, lights);
+        colour = v3add(colour, v3scale(c, where(hit, weight * keep, (vreal)0)));
+        live = hit;
+        weight *= k;
+        if (bounce == bounces || k == 0) break;
+        d = v3sub(d, v3scale(n, 2 * v3dot(d, n)));
+        o = v3fma(n, 2 * hit_tolerance(t, S), p);
+    }
+    return colour;
+}
+
+__kernel void render(__global uchar *rgb, __global float *depth, __global float *normals,
+                     __global uchar *status, __global const real *P, __global const real *S,
+                     __global const int *I, __global const real *lights) {
+    int width = I[I_WIDTH], height = I[I_HEIGHT], n = I[I_SUPERSAMPLE];
+    int16 col = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
+    int16 row = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
+    vmask live = (col < width) & (row < height);
+    vreal x = convert_vreal(col), y = convert_vreal(row);
+
+    // The pixel-centre ray (s = -1) gives depth, normal and status.  With an odd
+    // n it is also the middle sub-pixel, so it is not traced twice.  A single
+    // call site keeps radiance() (and the scene inlined in it) built once.
+    vreal t = 0;
+    v3 nrm = v3make(0, 0, 0);
+    int16 st = 0;
+    v3 sum = v3make(0, 0, 0);
+    for (int s = (n % 2 == 1) ? 0 : -1; s < n * n; s++) {
+        real ox = s < 0 ? 0.5f : (s % n + 0.5f) / n;
+        real oy = s < 0 ? 0.5f : (s / n + 0.5f) / n;
+        vreal sample_t;
+        v3 sample_n;
+        int16 sample_st;
+        v3 c = radiance(x + ox, y + oy, live, P, S, I, lights, &sample_t, &sample_n, &sample_st);
+        if (s >= 0) sum = v3add(sum, c);
+        if (s < 0 || (n % 2 == 1 && s == (n * n) / 2)) {
+            t = sample_t;
+            nrm = sample_n;
+            st = sample_st;
+        }
+    }
+    sum = v3scale(sum, (vreal)(1.0f / (n * n)));
+
+    vmask hit = (st & (int16)ST_HIT) != 0;
+    float lanes_t[LANES], lanes_nx[LANES], lanes_ny[LANES], lanes_nz[LANES];
+    float lanes_r[LANES], lanes_g[LANES], lanes_b[LANES];
+    int lanes_st[LANES];
+    vstore16(convert_float16(where(hit, t, (vreal)NAN)), 0, lanes_t);
+    vstore16(convert_float16(where(hit, nrm.x, (vreal)NAN)), 0, lanes_nx);
+    vstore16(convert_float16(where(hit, nrm.y, (vreal)NAN)), 0, lanes_ny);
+    vstore16(convert_float16(where(hit, nrm.z, (vreal)NAN)), 0, lanes_nz);
+    vstore16(convert_float16(srgb_encode(sum.x)), 0, lanes_r);
+    vstore16(convert_float16(srgb_encode(sum.y)), 0, lanes_g);
+    vstore16(convert_float16(srgb_encode(sum.z)), 0, lanes_b);
+    vstore16(st, 0, lanes_st);
+    for (int l = 0; l < LANES; l++) {
+        int c = get_global_id(0) * 4 + (l & 3), r = get_global_id(1) * 4 + (l >> 2);
+        if (c >= width || r >= height) continue;
+        size_t px = (size_t)r * width + c;
+        depth[px] = lanes_t[l];
+        normals[3 * px] = lanes_nx[l];
+        normals[3 * px + 1] = lanes_ny[l];
+        normals[3 * px + 2] = lanes_nz[l];
+        rgb[3 * px] = convert_uchar_sat_rte(lanes_r[l] * 255);
+        rgb[3 * px + 1] = convert_uchar_sat_rte(lanes_g[l] * 255);
+        rgb[3 * px + 2] = convert_uchar_sat_rte(lanes_b[l] * 255);
+        status[px] = (uchar)lanes_st[l];
+    }
+}
