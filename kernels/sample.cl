@@ -1,5 +1,18 @@
 // Sampling kernels.  The generated scene_sdf() is pasted above this file.
 
+// A deterministic jitter in [-1, 1] per grid sample, from its global index.
+// Symmetric fractals give cubes whose faces are exact saddle ties (a*c == b*d),
+// and marching cubes breaks exact ties differently depending on where the cube
+// sits in the array; a jitter far below the tie value breaks them the same way
+// everywhere, so bricks and the dense grid triangulate every cube alike.
+inline vreal sample_jitter(int i, int j, int16 k) {
+    uint16 h = (uint16)((uint)i * 0x8da6b343u ^ (uint)j * 0xd8163841u) ^ as_uint16(k) * 0xcb1ab31fu;
+    h ^= h >> 16;
+    h *= 0x7feb352du;
+    h ^= h >> 15;
+    return convert_vreal(h >> 8) * (real)(2.0 / 16777215.0) - 1;
+}
+
 // A dense grid of nx*ny*nz samples, z fastest (C order, indexing "ij").
 // One work-item fills LANES consecutive z samples of one (i, j) row; the last
 // block of a row stores only the lanes that exist.
@@ -29,6 +42,7 @@ __kernel void sample_grid(__global real *out, __global const real *P,
         vreal shifted = scene_sdf(x + shift_x, y + shift_y, z + shift_z, P);
         d = where(tied, where(shifted < 0, (vreal)(-tie), (vreal)tie), d);
     }
+    d += (real)0.01 * tie * sample_jitter(i, j, kb + LANE_INDEX);  // never flips a sign: |d| >= tie
     __global real *dst = out + (size_t)row * nz + kb;
     if (kb + LANES <= nz) {
         vstore_real(d, 0, dst);
@@ -46,4 +60,40 @@ __kernel void sample_points(__global real *out, __global const real *P,
     size_t g = get_global_id(0);
     vreal x = vload_real(g, px), y = vload_real(g, py), z = vload_real(g, pz);
     vstore_real(scene_sdf(x, y, z, P), g, out);
+}
+
+// Bricks of a grid: brick b covers samples start[b] .. start[b] + n - 1 on each
+// axis (n = brick cells + 1, so neighbouring bricks share their faces).  The
+// output is (bricks, n, n, n), z fastest; samples past the grid's end are
+// computed like any other and cropped on the host.  The tie rule is the dense
+// kernel's, so a brick's samples equal the dense grid's bit for bit.
+__kernel void sample_bricks(__global real *out, __global const real *P,
+                            __global const int *start, const int n,
+                            const real ox, const real oy, const real oz,
+                            const real h, const real tie,
+                            const real shift_x, const real shift_y, const real shift_z) {
+    int row = get_global_id(0);         // brick * n * n + local i * n + local j
+    int kb = get_global_id(1) * LANES;
+    int brick = row / (n * n);
+    int i = start[3 * brick] + (row / n) % n;
+    int j = start[3 * brick + 1] + row % n;
+    int k0 = start[3 * brick + 2] + kb;
+    vreal x = (vreal)(ox + h * i);
+    vreal y = (vreal)(oy + h * j);
+    vreal z = oz + h * convert_vreal(k0 + LANE_INDEX);
+    vreal d = scene_sdf(x, y, z, P);
+    vmask tied = fabs(d) < tie;
+    if (any(tied)) {
+        vreal shifted = scene_sdf(x + shift_x, y + shift_y, z + shift_z, P);
+        d = where(tied, where(shifted < 0, (vreal)(-tie), (vreal)tie), d);
+    }
+    d += (real)0.01 * tie * sample_jitter(i, j, k0 + LANE_INDEX);  // as in sample_grid
+    __global real *dst = out + (size_t)row * n + kb;
+    if (kb + LANES <= n) {
+        vstore_real(d, 0, dst);
+    } else {
+        real lanes[LANES];
+        vstore_real(d, 0, lanes);
+        for (int l = 0; l < n - kb; l++) dst[l] = lanes[l];
+    }
 }

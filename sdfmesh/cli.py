@@ -35,6 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--thicken", metavar="D|auto",
                    help="grow the solid by D before meshing ('auto': 1.5 voxels), e.g. to join "
                         "the Sierpinski tetrahedron's point-touching pieces into one printable part")
+    m.add_argument("--method", choices=("sparse", "dense"), default="sparse",
+                   help="sparse: only bricks near the surface (default; the same mesh as dense, "
+                        "less memory); dense: the whole grid")
+    m.add_argument("--project", action="store_true",
+                   help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
                    help="drop parts under 2 voxels of volume (sampling specks at sharp tips)")
     _common(m)
@@ -92,7 +97,7 @@ def cmd_mesh(args) -> int:
         thicken = "auto" if args.thicken == "auto" else _number("--thicken", args.thicken)
     result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
                         max_memory=budget, progress=progress, thicken=thicken,
-                        remove_specks=args.remove_specks)
+                        remove_specks=args.remove_specks, method=args.method, project=args.project)
     for warning in result.report["warnings"]:
         print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     check = result.check

@@ -216,26 +216,63 @@ def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: f
     return int(math.ceil(resolution * cells * grid.h / feature))
 
 
-def float32_sign_errors(evaluator_double, values: np.ndarray, grid: Grid, count: int = 200_000,
-                        seed: int = 0) -> tuple[int, int]:
-    """Samples whose float32 sign differs from float64's, among those nearest the surface.
-
-    float32 carries about 7 digits: deep fractal levels, or a scene far from the
-    origin, lose the sign of the distance near the surface.  This re-evaluates
-    the samples with the smallest |value| (where a sign can flip) in double
-    precision at the exact grid positions.  Returns (mismatches, checked).
-    """
+def near_surface_samples(values: np.ndarray, grid: Grid, count: int = 200_000, seed: int = 0):
+    """Samples within 2 voxels of the surface (a random subset): their values and indices."""
     flat = values.ravel()
     near = np.flatnonzero(np.abs(flat) < 2 * grid.h)
     if len(near) > count:
         near = np.random.default_rng(seed).choice(near, count, replace=False)
-    if not len(near):
+    return flat[near].astype(np.float64), np.stack(np.unravel_index(near, values.shape), axis=1)
+
+
+def float32_sign_errors(evaluator_double, near_values: np.ndarray, near_index: np.ndarray,
+                        grid: Grid, count: int = 200_000, seed: int = 0) -> tuple[int, int]:
+    """Samples whose float32 sign differs from float64's, among those nearest the surface.
+
+    float32 carries about 7 digits: deep fractal levels, or a scene far from the
+    origin, lose the sign of the distance near the surface.  This re-evaluates
+    samples with small |value| (where a sign can flip) in double precision at
+    the exact grid positions.  Returns (mismatches, checked).
+    """
+    if len(near_values) > count:
+        pick = np.random.default_rng(seed).choice(len(near_values), count, replace=False)
+        near_values, near_index = near_values[pick], near_index[pick]
+    if not len(near_values):
         return 0, 0
-    index = np.stack(np.unravel_index(near, values.shape), axis=1)
-    positions = grid.position(index)
+    positions = grid.position(near_index)
     exact = evaluator_double.points(positions)
     tied = np.abs(exact) < TIE_FRACTION * grid.h
     if tied.any():  # the same tie rule as the kernel: the sign a hair away
         shifted = evaluator_double.points(positions[tied] + np.asarray(TIE_SHIFT) * grid.h)
         exact[tied] = np.where(shifted < 0, -1.0, 1.0)
-    return int(np.sum((flat[near] < 0) != (exact < 0))), int(len(near))
+    return int(np.sum((near_values < 0) != (exact < 0))), int(len(near_values))
+
+
+def estimate_sparse_peak_bytes(triangles: int) -> int:
+    """Narrow-band meshing holds no grid: the mesh, one batch of bricks, and a margin."""
+    from .sparse import BATCH_BYTES
+
+    return int(BYTES_PER_TRIANGLE * triangles) + 2 * BATCH_BYTES + 64 * 2 ** 20
+
+
+def project_vertices(evaluate, verts: np.ndarray, h: float, steps: int = 3):
+    """Move vertices onto f = 0 along the gradient, never more than one voxel.
+
+    Newton steps p <- p - f grad f / |grad f|^2 with central-difference gradients.
+    A vertex whose step would leave the voxel around its start is stopped at
+    the voxel's edge: where the gradient is not defined (a sharp edge, a crease
+    of a distance bound) the step can point anywhere.
+    """
+    p = verts.copy()
+    eps = 1e-3 * h
+    for _ in range(steps):
+        f = evaluate(p)
+        grad = np.stack([(evaluate(p + eps * e) - evaluate(p - eps * e)) / (2 * eps)
+                         for e in np.eye(3)], axis=1)
+        g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-20)
+        p -= (f / g2)[:, None] * grad
+        moved = p - verts
+        too_far = np.linalg.norm(moved, axis=1) > h
+        p[too_far] = verts[too_far] + moved[too_far] * (
+            h / np.linalg.norm(moved[too_far], axis=1))[:, None]
+    return p

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import codegen, meshing
+from . import codegen, meshing, sparse
 from .errors import UsageError, ValidationError
 from .export import write_mesh
 from .nodes import Node, Offset
@@ -63,8 +63,14 @@ def plan(scene: Scene | Node, resolution: int | None = None):
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
                max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
                progress: Progress = QUIET, use_manifold3d: bool = True,
-               thicken: float | str | None = None, remove_specks: bool = False) -> MeshResult:
-    """Mesh a scene (or a bare node tree) on a dense grid and check the result.
+               thicken: float | str | None = None, remove_specks: bool = False,
+               method: str = "sparse", project: bool = False) -> MeshResult:
+    """Mesh a scene (or a bare node tree) and check the result.
+
+    method: "sparse" samples and meshes only the bricks near the surface (the same
+    triangles as "dense", with memory that grows with the surface); "dense" fills
+    the whole grid.  project: move each vertex onto f = 0 along the gradient
+    (bounded to a voxel), which lowers the error on smooth surfaces.
 
     thicken: grow the solid by this distance before meshing ("auto": 1.5 voxels),
     so that parts touching at single points (the Sierpinski tetrahedron's) join
@@ -82,9 +88,12 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if thickness:
         lo, hi = lo - thickness, hi + thickness
         grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
+    if method not in ("sparse", "dense"):
+        raise UsageError(f"--method: must be sparse or dense, got {method!r}")
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
-    meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
+    if method == "dense":
+        meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
     t = time.perf_counter()
     codegen.generate(root)  # timed on its own; Evaluator repeats this cheap step
@@ -96,34 +105,59 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
 
     t = time.perf_counter()
     triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
-    estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the large grid
+    if method == "dense":
+        estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the grid
+    else:
+        estimate = _check_sparse_memory(triangles, budget, resolution)
     timings["plan"] = time.perf_counter() - t
 
-    progress.stage("sampling")
-    t = time.perf_counter()
-    values = evaluator.grid(grid, tie=meshing.TIE_FRACTION * grid.h, progress=progress.update)
-    timings["sample"] = time.perf_counter() - t
-    meshing.check_outer_layer(values, grid)
+    tie = meshing.TIE_FRACTION * grid.h
+    band = None
+    if method == "dense":
+        progress.stage("sampling")
+        t = time.perf_counter()
+        values = evaluator.grid(grid, tie=tie, progress=progress.update)
+        timings["sample"] = time.perf_counter() - t
+        meshing.check_outer_layer(values, grid)
+        near_values, near_index = meshing.near_surface_samples(values, grid)
+        progress.stage("meshing")
+        t = time.perf_counter()
+        verts, faces = meshing.marching_cubes(values, grid)
+        del values
+        timings["mesh"] = time.perf_counter() - t
+    else:
+        progress.stage("meshing")
+        t = time.perf_counter()
+        band = sparse.mesh_band(evaluator, grid, root.lipschitz(), tie, progress=progress.update)
+        verts, faces = grid.origin + grid.h * band.verts, band.faces
+        near_values, near_index = band.near_values, band.near_index
+        timings["sample"], timings["mesh"] = band.sample_seconds, band.mesh_seconds
+
     warnings = _feature_warnings(root, grid, resolution)
     sign_errors = (0, 0)
     if precision == "float":
         t = time.perf_counter()
         sign_errors = meshing.float32_sign_errors(
-            Evaluator(root, precision="double", runtime=runtime), values, grid)
+            Evaluator(root, precision="double", runtime=runtime), near_values, near_index, grid)
         timings["precision_check"] = time.perf_counter() - t
         if sign_errors[0]:
             warnings.append(f"float32 gave the wrong sign at {sign_errors[0]} of {sign_errors[1]} "
                             "samples checked near the surface; use --precision double")
 
-    progress.stage("meshing")
     t = time.perf_counter()
-    verts, faces = meshing.marching_cubes(values, grid)
-    del values
     speck_volume = 2 * grid.h ** 3
     specks_removed = 0
     if remove_specks:
         verts, faces, specks_removed = meshing.remove_small_parts(verts, faces, speck_volume)
-    timings["mesh"] = time.perf_counter() - t
+    flipped = None
+    if project:
+        before = _face_normals(verts, faces)
+        verts = meshing.project_vertices(evaluator.points, verts, grid.h)
+        flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
+        if flipped:
+            warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
+                            "gradient is undefined); the mesh checks below count what that broke")
+    timings["clean"] = time.perf_counter() - t
 
     progress.stage("checking")
     t = time.perf_counter()
@@ -145,6 +179,11 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None,
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
+        "method": method,
+        "projected": project,
+        "flipped_by_projection": flipped,
+        "bricks": None if band is None else {"total": band.bricks, "sampled": band.kept,
+                                             "meshed": band.meshed, "cells": sparse.BRICK},
         "grid_shape": list(grid.shape),
         "voxel_size": grid.h,
         "lipschitz": lipschitz,
@@ -169,6 +208,22 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "tree": scene.root.to_dict(),
     }
     return MeshResult(verts, faces, check, grid, report)
+
+
+def _face_normals(verts, faces):
+    a = verts[faces[:, 0]]
+    return np.cross(verts[faces[:, 1]] - a, verts[faces[:, 2]] - a)
+
+
+def _check_sparse_memory(triangles: int, budget: int, resolution: int) -> int:
+    need = meshing.estimate_sparse_peak_bytes(triangles)
+    if need > budget:
+        fit = int(resolution * (budget / need) ** 0.5)  # triangles grow with resolution^2
+        raise UsageError(
+            f"resolution {resolution} needs about {meshing.format_bytes(need)} for an estimated "
+            f"{triangles:,} triangles, more than the memory budget of "
+            f"{meshing.format_bytes(budget)}; use --resolution {fit} or less, or raise --max-memory")
+    return need
 
 
 def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Node, float]:

@@ -74,8 +74,9 @@ def test_tie_rule_takes_the_sign_a_hair_away(runtime):
     tied = ev.grid(grid, tie=1e-3)
     assert raw[1, 0, 0] == 0 and raw[5, 0, 0] == 0
     # The shift points in +x: inward at x = -1, outward at x = +1.
-    assert tied[1, 0, 0] == pytest.approx(-1e-3) and tied[5, 0, 0] == pytest.approx(1e-3)
-    assert tied[3, 0, 0] == pytest.approx(-1.0)
+    # +-tie, give or take the jitter of 1% of it that breaks exact saddle ties
+    assert tied[1, 0, 0] == pytest.approx(-1e-3, rel=0.011) and tied[5, 0, 0] == pytest.approx(1e-3, rel=0.011)
+    assert tied[3, 0, 0] == pytest.approx(-1.0, abs=1e-5)  # the centre, far from any tie
 
 
 def test_interior_zeros_of_a_bound_stay_inside(runtime):
