@@ -35,9 +35,10 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--thicken", metavar="D|auto",
                    help="grow the solid by D before meshing ('auto': 1.5 voxels), e.g. to join "
                         "the Sierpinski tetrahedron's point-touching pieces into one printable part")
-    m.add_argument("--method", choices=("sparse", "dense"), default="sparse",
-                   help="sparse: only bricks near the surface (default; the same mesh as dense, "
-                        "less memory); dense: the whole grid")
+    m.add_argument("--method", choices=("auto", "sparse", "dense"), default="auto",
+                   help="sparse: only bricks near the surface (the same mesh as dense, memory "
+                        "that grows with the surface); dense: the whole grid; auto (default): "
+                        "dense when most bricks hold surface and the grid fits")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",

@@ -64,12 +64,14 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
                progress: Progress = QUIET, use_manifold3d: bool = True,
                thicken: float | str | None = None, remove_specks: bool = False,
-               method: str = "sparse", project: bool = False) -> MeshResult:
+               method: str = "auto", project: bool = False) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     method: "sparse" samples and meshes only the bricks near the surface (the same
     triangles as "dense", with memory that grows with the surface); "dense" fills
-    the whole grid.  project: move each vertex onto f = 0 along the gradient
+    the whole grid; "auto" (the default) takes dense when most bricks hold surface
+    (a Menger sponge: nothing to skip, and one large marching-cubes call is faster
+    than thousands of small ones) and the grid fits the budget, else sparse.  project: move each vertex onto f = 0 along the gradient
     (bounded to a voxel), which lowers the error on smooth surfaces.
 
     thicken: grow the solid by this distance before meshing ("auto": 1.5 voxels),
@@ -88,10 +90,11 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if thickness:
         lo, hi = lo - thickness, hi + thickness
         grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
-    if method not in ("sparse", "dense"):
-        raise UsageError(f"--method: must be sparse or dense, got {method!r}")
+    if method not in ("auto", "sparse", "dense"):
+        raise UsageError(f"--method: must be auto, sparse or dense, got {method!r}")
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
+    requested = method
     if method == "dense":
         meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
@@ -105,6 +108,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
 
     t = time.perf_counter()
     triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
+    if method == "auto":
+        method = _choose_method(evaluator, grid, root.lipschitz(), itemsize, budget, triangles)
     if method == "dense":
         estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the grid
     else:
@@ -180,6 +185,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
         "method": method,
+        "method_requested": requested,
         "projected": project,
         "flipped_by_projection": flipped,
         "bricks": None if band is None else {"total": band.bricks, "sampled": band.kept,
@@ -208,6 +214,17 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "tree": scene.root.to_dict(),
     }
     return MeshResult(verts, faces, check, grid, report)
+
+
+AUTO_DENSE_FRACTION = 0.6  # above this share of bricks near the surface, dense is faster
+
+
+def _choose_method(evaluator, grid, lipschitz, itemsize, budget, triangles) -> str:
+    starts = sparse.brick_starts(grid)
+    keep, _ = sparse.near_surface(evaluator, grid, starts, sparse.BRICK, lipschitz,
+                                  meshing.TIE_FRACTION * grid.h)
+    dense_fits = meshing.estimate_peak_bytes(grid, itemsize, triangles) <= budget
+    return "dense" if keep.mean() > AUTO_DENSE_FRACTION and dense_fits else "sparse"
 
 
 def _face_normals(verts, faces):

@@ -65,9 +65,14 @@ def fbm_displacement(p, amplitude, frequency, octaves, gain, seed, warp):
     return amplitude * fbm(q, octaves, gain, seed)
 
 
-# |grad value_noise| <= 3 * sqrt(3): per axis, smoothstep' <= 1.5 times a value
-# difference <= 2.
-NOISE_GRADIENT_BOUND = 3.0 * np.sqrt(3.0)
+# The largest |grad value_noise|.  For a position in the cell the gradient is
+# linear in the 8 corner values, so its norm (convex) peaks with every corner at
+# +-1; an exhaustive search over those 256 patterns and an 81^3 grid of positions
+# (the cell centre included) gives exactly 3.0 (one axis at full difference 2
+# times smoothstep's 1.5 at the centre).  1% covers positions between the grid
+# points.  tests/test_nodes.py repeats the search.  (Per axis 3, so 3 * sqrt(3)
+# would also be a bound, 1.7x looser: it slows sphere tracing and pruning by as much.)
+NOISE_GRADIENT_BOUND = 3.0 * 1.01
 
 
 def fbm_lipschitz(octaves: int, gain: float) -> float:

@@ -170,3 +170,31 @@ def test_sierpinski_volume_and_area_match_the_explicit_pieces():
         node = n.Sierpinski(level=level, size=1.5)
         assert node.analytic_volume() == pytest.approx(volume)
         assert node.analytic_area() == pytest.approx(area)
+
+
+def test_value_noise_gradient_bound_is_the_true_maximum():
+    """Every corner pattern at +-1 (where the convex gradient norm peaks), a grid of positions:
+    the largest gradient is 3, just under the bound; a random search never exceeds it."""
+    import itertools
+
+    from sdfmesh.reference_noise import NOISE_GRADIENT_BOUND
+
+    corners = np.array(list(itertools.product([-1.0, 1.0], repeat=8))).reshape(-1, 2, 2, 2)
+    t = np.linspace(0, 1, 41)
+    s, ds = t * t * (3 - 2 * t), 6 * t * (1 - t)
+    w, dw = np.stack([1 - s, s]), np.stack([-ds, ds])  # (2, positions)
+    gx = np.einsum("kabc,ai,bj,cl->kijl", corners, dw, w, w)
+    gy = np.einsum("kabc,ai,bj,cl->kijl", corners, w, dw, w)
+    gz = np.einsum("kabc,ai,bj,cl->kijl", corners, w, w, dw)
+    largest = np.sqrt(gx ** 2 + gy ** 2 + gz ** 2).max()
+    assert largest == pytest.approx(3.0)
+    assert largest <= NOISE_GRADIENT_BOUND < 3.1
+    # And the noise itself, on random close pairs, stays under it.
+    from sdfmesh.reference_noise import value_noise
+
+    rng = np.random.default_rng(5)
+    a = rng.uniform(-20, 20, (200000, 3))
+    d = rng.normal(size=a.shape)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    b = a + 1e-4 * d
+    assert np.max(np.abs(value_noise(a, 3) - value_noise(b, 3)) / 1e-4) <= NOISE_GRADIENT_BOUND

@@ -73,8 +73,15 @@ def test_pruning_with_an_understated_lipschitz_bound_loses_surface():
     assert band_tris == dense
 
 
-def test_sparse_is_the_default_and_closes(mesh):
-    result = mesh(n.Menger(level=2), 64)
+def test_auto_picks_dense_for_a_sponge_and_sparse_for_a_small_part(mesh):
+    assert mesh(n.Menger(level=2), 64).report["method"] == "dense"  # surface in every brick
+    small = sdfmesh.scene_from_table({"sdf": {"type": "sphere", "radius": 0.2},
+                                      "mesh": {"bounds": [[-1, -1, -1], [1, 1, 1]]}})
+    assert mesh(small, 160).report["method"] == "sparse"
+
+
+def test_sparse_and_dense_meshes_agree_through_the_pipeline(mesh):
+    result = mesh(n.Menger(level=2), 64, method="sparse")
     assert result.report["method"] == "sparse" and result.check.manifold and result.check.genus == 81
     dense = mesh(n.Menger(level=2), 64, method="dense")
     assert dense.check.triangles == result.check.triangles
