@@ -1,4 +1,4 @@
-"""`sdfmesh mesh | info | devices | render | compare | simulate`.
+"""`sdfmesh mesh | info | devices | render | compare | simulate | bench`.
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
@@ -52,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("devices", help="list the OpenCL devices sdfmesh can use")
 
+    # `bench` has its own parser (sdfmesh/bench.py); main() hands it the rest of the line.
+    sub.add_parser("bench", add_help=False,
+                   help="meshing speed against error, all methods side by side "
+                        "(sdfmesh bench --help for its options)")
+
     from . import compare_cli, render_cli, simulate_cli
     render_cli.add_parser(sub)
     compare_cli.add_parser(sub)
@@ -66,7 +71,11 @@ def _common(p):
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:
+        args = argparse.Namespace(command="bench", bench_args=argv[1:])
+    else:
+        args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
     except SdfmeshError as e:
@@ -209,6 +218,12 @@ def cmd_compare(args) -> int:
     return run(args)
 
 
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args.bench_args)
+
+
 def cmd_simulate(args) -> int:
     from .simulate_cli import run
 
@@ -216,7 +231,7 @@ def cmd_simulate(args) -> int:
 
 
 COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "render": cmd_render,
-            "compare": cmd_compare, "simulate": cmd_simulate}
+            "compare": cmd_compare, "simulate": cmd_simulate, "bench": cmd_bench}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,280 @@
+"""`sdfmesh bench`: meshing speed against error, every method side by side in one run.
+
+Each point runs in its own process (so its peak memory is its own) and is timed
+over --repeat runs (the median; this machine is noisy: compare ratios).  The
+error of every mesh is measured the same way afterwards, outside the timing:
+a two-sided Hausdorff estimate (|f| / L at vertices and face samples; face
+samples projected onto f = 0, to the mesh) in voxels, and the volume error
+where the scene has a closed form.
+
+Methods:
+  dense            sdfmesh on the whole grid
+  sparse           sdfmesh on the bricks near the surface (the same triangles)
+  sparse+project   sparse, then vertices projected onto the surface
+  numpy+skimage    the plain baseline: the float64 NumPy reference on the same
+                   grid, scikit-image's marching cubes, no checks
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SCENES = {  # label, example file, overrides
+    "sphere": ("sphere r=1", None, []),
+    "menger3": ("Menger level 3", "menger.toml", ["sdf.level=3"]),
+    "sierpinski4": ("Sierpinski level 4", "sierpinski.toml", ["sdf.level=4"]),
+    "rock": ("fBM rock (warp)", "rock.toml", []),
+    "mandelbulb": ("Mandelbulb p=8", "mandelbulb.toml", []),
+}
+METHODS = ("dense", "sparse", "sparse+project", "numpy+skimage")
+RESOLUTIONS = (64, 128, 256)
+QUICK_RESOLUTIONS = (48, 96)
+# The NumPy reference is 10-1000x slower than the kernels: the baseline runs up to
+# 260^3 samples where it takes seconds (sphere, Menger, Sierpinski), 140^3 where
+# it takes minutes (noise with warp, the Mandelbulb).
+BASELINE_MAX_SAMPLES = {"rock": 140 ** 3, "mandelbulb": 140 ** 3}
+BASELINE_DEFAULT_MAX = 260 ** 3
+ERROR_SAMPLES = 40_000
+
+
+def examples_dir() -> Path:
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "examples", Path.cwd() / "examples"):
+        if candidate.is_dir():
+            return candidate
+    raise FileNotFoundError("the examples folder was not found; run from the sdfmesh checkout")
+
+
+def load(key):
+    import sdfmesh
+    from sdfmesh.scene import Scene
+
+    _, file, overrides = SCENES[key]
+    if file is None:
+        return Scene(root=sdfmesh.sphere(1.0))
+    return sdfmesh.load_scene(examples_dir() / file, overrides)
+
+
+# -- one point, in a child process ----------------------------------------------------------
+
+def run_point(key: str, res: int, method: str, mesh_out: str | None) -> dict:
+    import numpy as np
+
+    scene = load(key)
+    if method == "numpy+skimage":
+        verts, faces, info = _baseline(scene, res)
+    else:
+        import sdfmesh
+
+        result = sdfmesh.mesh_scene(scene, resolution=res, method=method.split("+")[0],
+                                    project=method.endswith("+project"))
+        r = result.report
+        verts, faces = result.vertices, result.faces
+        info = {"time": r["timings"]["total"], "sample_time": r["timings"]["sample"],
+                "evaluations": r["evaluations"], "closed": bool(r["manifold"]), "genus": r["genus"],
+                "peak": r["peak_memory_bytes"], "device": r["device"], "timings": r["timings"]}
+    info["triangles"] = int(len(faces))
+    if mesh_out:
+        np.savez(mesh_out, verts=verts, faces=faces)
+    return info
+
+
+def _baseline(scene, res):
+    import numpy as np
+    from skimage import measure
+
+    from . import meshing
+    from .pipeline import peak_memory_bytes, scene_bounds
+
+    lo, hi = scene_bounds(scene)
+    grid = meshing.plan_grid(lo, hi, res)
+    start = time.perf_counter()
+    nx, ny, nz = grid.shape
+    values = np.empty(grid.shape, dtype=np.float32)
+    jj, kk = np.meshgrid(np.arange(ny), np.arange(nz), indexing="ij")
+    for i in range(nx):  # slab by slab, so the points array stays small
+        p = np.stack([np.full(jj.size, i), jj.ravel(), kk.ravel()], axis=1) * grid.h + grid.origin
+        values[i] = scene.root.reference(p).reshape(ny, nz)
+    sample_time = time.perf_counter() - start
+    verts, faces, _, _ = measure.marching_cubes(values, 0.0, spacing=(grid.h,) * 3)
+    elapsed = time.perf_counter() - start
+    return verts.astype(np.float64) + grid.origin, faces, {
+        "time": elapsed, "sample_time": sample_time, "evaluations": grid.samples, "closed": None,
+        "genus": None, "peak": peak_memory_bytes(), "device": "NumPy (CPU)"}
+
+
+def measure_error(key: str, res: int, mesh_file: str) -> dict:
+    """Hausdorff (two-sided, in voxels) and volume error, measured outside the timing."""
+    import numpy as np
+
+    from .compare import geometry_metrics
+    from .geometry import sample_faces
+    from .pipeline import plan
+
+    scene = load(key)
+    data = np.load(mesh_file)
+    verts, faces = data["verts"], data["faces"]
+    h = plan(scene, res).h
+    surface = sample_faces(verts, faces, ERROR_SAMPLES, seed=1)
+    g = geometry_metrics(scene.root, verts, faces, h, surface_points=surface)
+    return {"hausdorff_voxels": g["hausdorff_voxels"], "rms_voxels": g["rms_voxels"],
+            "volume_error": g["volume_error"], "voxel": h}
+
+
+# -- the sweep ----------------------------------------------------------------------------
+
+def _child(args: list[str]) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "sdfmesh.bench", *args], capture_output=True,
+                          text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def sweep(scenes, resolutions, methods, repeat, workdir: Path, log=print) -> list[dict]:
+    records = []
+    for key in scenes:
+        for res in resolutions:
+            for method in methods:
+                limit = BASELINE_MAX_SAMPLES.get(key, BASELINE_DEFAULT_MAX)
+                if method == "numpy+skimage" and (res + 5) ** 3 > limit:
+                    continue
+                record = _point(key, res, method, repeat, workdir)
+                records.append(record)
+                log(row(record))
+    return records
+
+
+def _point(key, res, method, repeat, workdir: Path) -> dict:
+    mesh_file = str(workdir / f"{key}-{res}-{method.replace('+', '_')}.npz")
+    runs = []
+    for i in range(repeat):
+        try:
+            runs.append(_child(["--point", key, str(res), method, mesh_file if i == 0 else ""]))
+        except RuntimeError as e:
+            return {"scene": key, "resolution": res, "method": method, "error": str(e)}
+    record = {"scene": key, "resolution": res, "method": method, "runs": len(runs), **runs[0],
+              "time": statistics.median(r["time"] for r in runs),
+              "sample_time": statistics.median(r["sample_time"] for r in runs),
+              "peak": max(r["peak"] for r in runs)}
+    record.update(_child(["--error", key, str(res), mesh_file]))
+    Path(mesh_file).unlink(missing_ok=True)
+    return record
+
+
+HEADER = ("| scene | resolution | method | time s (median) | peak GiB | M evals/s | triangles | "
+          "Hausdorff (voxels) | volume error | closed | genus |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def row(r: dict) -> str:
+    label = SCENES[r["scene"]][0]
+    if "error" in r:
+        return f"| {label} | {r['resolution']} | {r['method']} | failed: {r['error']} |||||||"
+    rate = r["evaluations"] / r["sample_time"] / 1e6 if r["sample_time"] > 0 else float("nan")
+    vol = f"{100 * r['volume_error']:+.3f}%" if r.get("volume_error") is not None else "—"
+    closed = {True: "yes", False: "NO", None: "not checked"}[r["closed"]]
+    genus = r["genus"] if r["genus"] is not None else "—"
+    return (f"| {label} | {r['resolution']} | {r['method']} | {r['time']:.2f} | "
+            f"{r['peak'] / 2 ** 30:.2f} | {rate:.0f} | {r['triangles']:,} | "
+            f"{r['hausdorff_voxels']:.3f} | {vol} | {closed} | {genus} |")
+
+
+def plot(records: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    good = [r for r in records if "error" not in r]
+    scenes = sorted({r["scene"] for r in good}, key=list(SCENES).index)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    markers = dict(zip(METHODS, "os^x"))
+    colours = dict(zip(SCENES, ("C0", "C1", "C2", "C3", "C4")))
+    for ax, (metric, label) in zip(axes, (("hausdorff_voxels", "Hausdorff error (voxels)"),
+                                          ("volume_error", "|volume error|"))):
+        for key in scenes:
+            for method in METHODS:
+                pts = sorted((r["time"], abs(r[metric])) for r in good if r["scene"] == key
+                             and r["method"] == method and r.get(metric) is not None)
+                if pts:
+                    ax.plot(*zip(*pts), marker=markers[method], color=colours[key],
+                            linestyle="-" if method != "numpy+skimage" else ":",
+                            label=f"{SCENES[key][0]}, {method}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall time (s), resolution grows along each line")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=6, ncol=2)
+    fig.suptitle("sdfmesh: time against error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    import argparse
+    import tempfile
+
+    ap = argparse.ArgumentParser(prog="sdfmesh bench", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="two small resolutions")
+    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated: " + ", ".join(SCENES))
+    ap.add_argument("--resolutions", help="comma-separated, e.g. 64,128,256")
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated: " + ", ".join(METHODS))
+    ap.add_argument("--repeat", type=int, default=3, help="runs per point (the median is kept)")
+    ap.add_argument("--out", default="benchmarks/results", help="folder for bench.md, .json, .png")
+    ap.add_argument("--point", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--error", nargs=3, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.point:
+        key, res, method, mesh_out = args.point
+        print(json.dumps(run_point(key, int(res), method, mesh_out or None)))
+        return 0
+    if args.error:
+        key, res, mesh_file = args.error
+        print(json.dumps(measure_error(key, int(res), mesh_file)))
+        return 0
+    from .errors import UsageError
+
+    scenes = [s for s in args.scenes.split(",") if s]
+    methods = [m for m in args.methods.split(",") if m]
+    for s in scenes:
+        if s not in SCENES:
+            raise UsageError(f"--scenes: unknown scene {s!r}; known: {', '.join(SCENES)}")
+    for m in methods:
+        if m not in METHODS:
+            raise UsageError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
+    if args.repeat < 1:
+        raise UsageError(f"--repeat: must be >= 1, got {args.repeat}")
+    try:
+        resolutions = ([int(r) for r in args.resolutions.split(",")] if args.resolutions
+                       else list(QUICK_RESOLUTIONS if args.quick else RESOLUTIONS))
+    except ValueError:
+        raise UsageError(f"--resolutions: expected numbers like 64,128, got {args.resolutions!r}") from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(HEADER, flush=True)
+    with tempfile.TemporaryDirectory() as work:
+        records = sweep(scenes, resolutions, methods, args.repeat, Path(work),
+                        log=lambda line: print(line, flush=True))
+    device = next((r["device"] for r in records if r.get("device", "").startswith("pthread")
+                   or (r.get("method") != "numpy+skimage" and "device" in r)), "unknown")
+    note = (f"\nDevice: {device}; {args.repeat} runs per point (median time); peak memory "
+            "includes manifold3d's child process. Errors measured after the timing.\n")
+    (out / "bench.md").write_text(HEADER + "\n" + "\n".join(row(r) for r in records) + "\n" + note)
+    (out / "bench.json").write_text(json.dumps(records, indent=2))
+    picture = plot(records, out / "bench.png")
+    print(note + f"wrote {out / 'bench.md'}, {out / 'bench.json'} and the plot {picture}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
