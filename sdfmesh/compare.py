@@ -241,21 +241,24 @@ def difference_image(render: RenderResult, raster: Raster, voxel: float,
     return linear_to_srgb8(out)
 
 
-def side_by_side(images: list[np.ndarray], labels: list[str], caption: str = "") -> np.ndarray:
+def side_by_side(images: list[np.ndarray], labels: list[str], caption: list[str] = ()) -> np.ndarray:
+    import textwrap
+
     from PIL import Image, ImageDraw
 
     h = max(i.shape[0] for i in images)
-    gap, top, bottom = 8, 22, 22 if caption else 0
-    canvas = Image.new("RGB", (sum(i.shape[1] for i in images) + gap * (len(images) - 1),
-                               h + top + bottom), (24, 24, 28))
+    width = sum(i.shape[1] for i in images) + 8 * (len(images) - 1)
+    lines = [w for c in caption for w in textwrap.wrap(c, max(20, width // 6 - 2))]
+    gap, top, bottom = 8, 22, 6 + 14 * len(lines)
+    canvas = Image.new("RGB", (width, h + top + bottom), (24, 24, 28))
     x = 0
     draw = ImageDraw.Draw(canvas)
     for img, label in zip(images, labels):
         canvas.paste(Image.fromarray(img), (x, top))
         draw.text((x + 6, 5), label, fill=(235, 235, 235))
         x += img.shape[1] + gap
-    if caption:
-        draw.text((6, top + h + 5), caption, fill=(200, 200, 200))
+    for n, line in enumerate(lines):
+        draw.text((6, top + h + 4 + 14 * n), line, fill=(200, 200, 200))
     return np.asarray(canvas)
 
 
@@ -305,9 +308,9 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
                         "height": camera.height}
     image = side_by_side([render.rgb, raster.rgb, difference_image(render, raster, voxel)],
                          ["sphere-traced SDF", "mesh, rasterized (pyvista)", "depth difference"],
-                         caption="depth difference: white equal, blue mesh nearer, red mesh farther "
-                                 "(full colour at 2 voxels); magenta: only the SDF is hit, green: "
-                                 "only the mesh.  " + summary(report))
+                         caption=["depth difference: white equal, blue mesh nearer, red mesh "
+                                  "farther (full colour at 2 voxels); magenta: only the SDF is hit, "
+                                  "green: only the mesh.", summary(report)])
     return Comparison(report=report, image=image, render=render, raster=raster)
 
 

@@ -1,0 +1,35 @@
+"""`sdfmesh bench` runs its sweep and writes what it says; bad flags are refused."""
+
+import json
+
+import pytest
+
+from sdfmesh import cli
+
+
+@pytest.mark.device
+def test_a_small_sweep_writes_table_json_and_plot(tmp_path, capsys):
+    code = cli.main(["bench", "--scenes", "sphere", "--resolutions", "24", "--repeat", "1",
+                     "--methods", "dense,sparse,numpy+skimage", "--out", str(tmp_path)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"wrote {tmp_path / 'bench.md'}" in out
+    records = json.loads((tmp_path / "bench.json").read_text())
+    assert [r["method"] for r in records] == ["dense", "sparse", "numpy+skimage"]
+    dense, sparse, baseline = records
+    assert dense["triangles"] == sparse["triangles"] == baseline["triangles"]  # one grid, one mesh
+    assert dense["closed"] and sparse["closed"] and baseline["closed"] is None
+    for r in records:  # a sphere at 24 cells: well under a voxel, volume within a percent
+        assert 0 < r["hausdorff_voxels"] < 0.5 and abs(r["volume_error"]) < 0.01
+    assert (tmp_path / "bench.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scenes", "teapot"], "--scenes: unknown scene 'teapot'"),
+    (["--methods", "magic"], "--methods: unknown method 'magic'"),
+    (["--resolutions", "big"], "--resolutions: expected numbers"),
+    (["--repeat", "0"], "--repeat: must be >= 1"),
+])
+def test_bad_bench_flags_exit_2(args, message, capsys, tmp_path):
+    assert cli.main(["bench", *args, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
