@@ -109,6 +109,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     t = time.perf_counter()
     triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
     if method == "auto":
+        _check_sparse_memory(triangles, budget, resolution)  # the leaner method must fit
         method = _choose_method(evaluator, grid, root.lipschitz(), itemsize, budget, triangles)
     if method == "dense":
         estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the grid
