@@ -39,6 +39,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="sparse: only bricks near the surface (the same mesh as dense, memory "
                         "that grows with the surface); dense: the whole grid; auto (default): "
                         "dense when most bricks hold surface and the grid fits")
+    m.add_argument("--check", choices=("full", "own"), default="full",
+                   help="full (default): sdfmesh's own counts and manifold3d; own: the counts "
+                        "alone (closed, manifold, pinches, genus), for meshes too large for "
+                        "manifold3d's memory")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
@@ -107,7 +111,8 @@ def cmd_mesh(args) -> int:
         thicken = "auto" if args.thicken == "auto" else _number("--thicken", args.thicken)
     result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
                         max_memory=budget, progress=progress, thicken=thicken,
-                        remove_specks=args.remove_specks, method=args.method, project=args.project)
+                        remove_specks=args.remove_specks, method=args.method, project=args.project,
+                        use_manifold3d=args.check == "full")
     for warning in result.report["warnings"]:
         print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     check = result.check

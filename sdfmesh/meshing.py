@@ -88,17 +88,23 @@ def grid_bytes(grid: Grid, itemsize: int) -> int:
     return grid.samples * itemsize
 
 
-# Measured on Menger level 3 at 512 (12.8 M triangles, 5.75 GiB): bytes of peak
-# memory per triangle, beyond the grid, over marching cubes, validation (with
-# manifold3d in a child process) and export.
-BYTES_PER_TRIANGLE = 360
+# Measured on Menger level 3 at 512 (12.8 M triangles): peak bytes per triangle
+# beyond the grid, for marching cubes, the checks and export in this process
+# (3.0 GiB with a 0.5 GiB grid), and for manifold3d's child process (2.76 GiB).
+BYTES_PER_TRIANGLE = 150
+BYTES_PER_TRIANGLE_MANIFOLD3D = 235
 MC_GRID_FACTOR = 1.3  # scikit-image's marching cubes works beside the grid
 
 
-def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0) -> int:
+def triangle_bytes(triangles: int, manifold3d: bool = True) -> int:
+    per = BYTES_PER_TRIANGLE + (BYTES_PER_TRIANGLE_MANIFOLD3D if manifold3d else 0)
+    return int(per * triangles)
+
+
+def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0, manifold3d: bool = True) -> int:
     """Peak memory of dense meshing: the grid, marching cubes' share of it, the mesh."""
     return int((1 + MC_GRID_FACTOR) * grid_bytes(grid, itemsize)
-               + BYTES_PER_TRIANGLE * triangles) + 64 * 2 ** 20
+               + triangle_bytes(triangles, manifold3d)) + 64 * 2 ** 20
 
 
 def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
@@ -111,7 +117,7 @@ def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
     on the safe side.
     """
     counts = []
-    coarse = (32, 64)
+    coarse = (64, 128)  # fine enough that a level-3 sponge's dimension reads close to 2
     for r in coarse:
         g = plan_grid(lo, hi, r)
         v = evaluator.grid(g) < 0
@@ -151,8 +157,9 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def check_memory(grid: Grid, itemsize: int, budget: int, triangles: int = 0):
-    need = estimate_peak_bytes(grid, itemsize, triangles)
+def check_memory(grid: Grid, itemsize: int, budget: int, triangles: int = 0,
+                 manifold3d: bool = True):
+    need = estimate_peak_bytes(grid, itemsize, triangles, manifold3d)
     if need > budget:
         side = max(grid.shape) - 1
         fit = int(side * (budget / need) ** (1 / 3))
@@ -248,11 +255,13 @@ def float32_sign_errors(evaluator_double, near_values: np.ndarray, near_index: n
     return int(np.sum((near_values < 0) != (exact < 0))), int(len(near_values))
 
 
-def estimate_sparse_peak_bytes(triangles: int) -> int:
-    """Narrow-band meshing holds no grid: the mesh, one batch of bricks, and a margin."""
+def estimate_sparse_peak_bytes(triangles: int, manifold3d: bool = True) -> int:
+    """Narrow-band meshing holds no grid: the mesh (twice while the bricks' pieces are
+    joined), one batch of bricks, and a margin."""
     from .sparse import BATCH_BYTES
 
-    return int(BYTES_PER_TRIANGLE * triangles) + 2 * BATCH_BYTES + 64 * 2 ** 20
+    mesh = triangle_bytes(triangles, manifold3d) + 50 * triangles  # pieces + joined copy
+    return int(mesh) + 2 * BATCH_BYTES + 64 * 2 ** 20
 
 
 def project_vertices(evaluate, verts: np.ndarray, h: float, steps: int = 3):

@@ -109,12 +109,13 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     t = time.perf_counter()
     triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
     if method == "auto":
-        _check_sparse_memory(triangles, budget, resolution)  # the leaner method must fit
-        method = _choose_method(evaluator, grid, root.lipschitz(), itemsize, budget, triangles)
+        _check_sparse_memory(triangles, budget, resolution, use_manifold3d)  # the leaner must fit
+        method = _choose_method(evaluator, grid, root.lipschitz(), itemsize, budget, triangles,
+                                use_manifold3d)
     if method == "dense":
-        estimate = meshing.check_memory(grid, itemsize, budget, triangles)  # before the grid
+        estimate = meshing.check_memory(grid, itemsize, budget, triangles, use_manifold3d)
     else:
-        estimate = _check_sparse_memory(triangles, budget, resolution)
+        estimate = _check_sparse_memory(triangles, budget, resolution, use_manifold3d)
     timings["plan"] = time.perf_counter() - t
 
     tie = meshing.TIE_FRACTION * grid.h
@@ -220,11 +221,11 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
 AUTO_DENSE_FRACTION = 0.6  # above this share of bricks near the surface, dense is faster
 
 
-def _choose_method(evaluator, grid, lipschitz, itemsize, budget, triangles) -> str:
+def _choose_method(evaluator, grid, lipschitz, itemsize, budget, triangles, manifold3d) -> str:
     starts = sparse.brick_starts(grid)
     keep, _ = sparse.near_surface(evaluator, grid, starts, sparse.BRICK, lipschitz,
                                   meshing.TIE_FRACTION * grid.h)
-    dense_fits = meshing.estimate_peak_bytes(grid, itemsize, triangles) <= budget
+    dense_fits = meshing.estimate_peak_bytes(grid, itemsize, triangles, manifold3d) <= budget
     return "dense" if keep.mean() > AUTO_DENSE_FRACTION and dense_fits else "sparse"
 
 
@@ -233,14 +234,16 @@ def _face_normals(verts, faces):
     return np.cross(verts[faces[:, 1]] - a, verts[faces[:, 2]] - a)
 
 
-def _check_sparse_memory(triangles: int, budget: int, resolution: int) -> int:
-    need = meshing.estimate_sparse_peak_bytes(triangles)
+def _check_sparse_memory(triangles: int, budget: int, resolution: int, manifold3d: bool) -> int:
+    need = meshing.estimate_sparse_peak_bytes(triangles, manifold3d)
     if need > budget:
         fit = int(resolution * (budget / need) ** 0.5)  # triangles grow with resolution^2
         raise UsageError(
             f"resolution {resolution} needs about {meshing.format_bytes(need)} for an estimated "
             f"{triangles:,} triangles, more than the memory budget of "
-            f"{meshing.format_bytes(budget)}; use --resolution {fit} or less, or raise --max-memory")
+            f"{meshing.format_bytes(budget)}; use --resolution {fit} or less, or raise --max-memory"
+            + ("" if not manifold3d else " (or --check own, without manifold3d's 235 bytes "
+               "per triangle)"))
     return need
 
 
