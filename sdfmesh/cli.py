@@ -1,4 +1,4 @@
-"""`sdfmesh mesh | info | devices | render | compare | simulate | bench`.
+"""`sdfmesh mesh | info | devices | render | compare | simulate | bench | view`.
 
 Exit codes: 0 done; 1 the mesh failed validation and was not written;
 2 a mistake in the scene, the flags or the request (too large, nothing to mesh);
@@ -61,10 +61,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="meshing speed against error, all methods side by side "
                         "(sdfmesh bench --help for its options)")
 
-    from . import compare_cli, render_cli, simulate_cli
+    from . import compare_cli, render_cli, simulate_cli, view_cli
     render_cli.add_parser(sub)
     compare_cli.add_parser(sub)
     simulate_cli.add_parser(sub)
+    view_cli.add_parser(sub)
     return p
 
 
@@ -229,6 +230,12 @@ def cmd_bench(args) -> int:
     return bench_main(args.bench_args)
 
 
+def cmd_view(args) -> int:
+    from .view_cli import run
+
+    return run(args)
+
+
 def cmd_simulate(args) -> int:
     from .simulate_cli import run
 
@@ -236,7 +243,7 @@ def cmd_simulate(args) -> int:
 
 
 COMMANDS = {"mesh": cmd_mesh, "info": cmd_info, "devices": cmd_devices, "render": cmd_render,
-            "compare": cmd_compare, "simulate": cmd_simulate, "bench": cmd_bench}
+            "compare": cmd_compare, "simulate": cmd_simulate, "bench": cmd_bench, "view": cmd_view}
 
 
 if __name__ == "__main__":  # pragma: no cover
