@@ -56,98 +56,23 @@ def check_outer_layer(values: np.ndarray, grid: Grid):
         "are too small for it (give larger [mesh] bounds)")
 
 
-PARALLEL_MIN_SAMPLES = 64 ** 3  # below this, a second process costs more than it saves
-
-
-def marching_cubes(values: np.ndarray, grid: Grid, workers: int | None = None):
-    """Triangles of the zero level set, faces outward (SDF negative inside).
-
-    On a large grid the two halves along x are meshed at once, one in a forked
-    child (scikit-image holds the GIL, so threads would not overlap), and the
-    seam is welded by grid edge: marching cubes is local to each cube, so the
-    result is the single call's mesh (tests/test_meshing.py checks it).
-    """
-    if not (float(values.min()) < 0 < float(values.max())):
-        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
-    workers = workers or (2 if values.size >= PARALLEL_MIN_SAMPLES and _can_fork() else 1)
-    if workers > 1 and values.shape[0] >= 4:
-        verts, faces = _marching_cubes_halves(values, grid)
-    else:
-        verts, faces = _marching_cubes_grid_units(values)
-    verts = verts * grid.h + grid.origin
-    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64)
-    return drop_unused_vertices(verts, faces)
-
-
-def _marching_cubes_grid_units(values):
+def marching_cubes(values: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of the zero level set, faces outward (SDF negative inside)."""
     from skimage import measure
 
+    if not (float(values.min()) < 0 < float(values.max())):
+        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
     # With "ij" sample order and the default gradient_direction="descent",
     # scikit-image orients faces outward for negative-inside fields
-    # (tests/test_meshing.py pins this).  No sample is zero (the tie rule), so
-    # no vertex sits on a grid node and triangles cannot collapse;
-    # allow_degenerate=False would only double the time.  The validator still
-    # counts zero-area triangles.
-    if not (float(values.min()) < 0 < float(values.max())):
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    verts, faces, _normals, _values = measure.marching_cubes(values, level=0.0,
-                                                              allow_degenerate=True)
-    return verts.astype(np.float64), faces.astype(np.int64)
-
-
-def _can_fork() -> bool:
-    import multiprocessing as mp
-
-    return "fork" in mp.get_all_start_methods()
-
-
-def _marching_cubes_halves(values, grid):
-    import multiprocessing as mp
-
-    mid = values.shape[0] // 2
-    ctx = mp.get_context("fork")
-    receive, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_mesh_half_child, args=(values, mid, send), daemon=True)
-    child.start()
-    send.close()
-    low_v, low_f = _marching_cubes_grid_units(values[:mid + 1])
-    try:
-        high_v, high_f = receive.recv()
-    except EOFError:  # the child died (memory, say): do its half here
-        high_v, high_f = _marching_cubes_grid_units(values[mid:])
-        high_v[:, 0] += mid
-    child.join()
-    verts = np.concatenate([low_v, high_v])
-    faces = np.concatenate([low_f, high_f + len(low_v)])
-    on_seam = np.flatnonzero(verts[:, 0] == mid)
-    keys = _grid_edge_keys(verts[on_seam], grid.shape)
-    return _weld_rows(verts, faces, on_seam, keys)
-
-
-def _mesh_half_child(values, mid, send):
-    verts, faces = _marching_cubes_grid_units(values[mid:])
-    verts[:, 0] += mid
-    send.send((verts, faces))
-
-
-def _grid_edge_keys(verts: np.ndarray, shape) -> np.ndarray:
-    """The grid edge each vertex lies on: ((i * ny + j) * nz + k) * 3 + axis."""
-    fraction = np.abs(verts - np.round(verts))
-    axis = np.argmax(fraction, axis=1)
-    base = np.where(np.arange(3) == axis[:, None], np.floor(verts), np.round(verts)).astype(np.int64)
-    _, ny, nz = shape
-    return ((base[:, 0] * ny + base[:, 1]) * nz + base[:, 2]) * 3 + axis
-
-
-def _weld_rows(verts, faces, rows, keys):
-    """Merge rows of `verts` that share a key; drop the copies."""
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    target = np.arange(len(verts))
-    target[rows] = rows[first][inverse]
-    used = np.zeros(len(verts), dtype=bool)
-    used[target] = True
-    renumber = np.cumsum(used) - 1
-    return verts[used], renumber[target[faces]]
+    # (tests/test_meshing.py pins this).
+    # No sample is zero (the tie rule), so no vertex sits on a grid node and
+    # triangles cannot collapse; allow_degenerate=False would only double the
+    # time.  The validator still counts zero-area triangles.
+    verts, faces, _normals, _values = measure.marching_cubes(
+        values, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=True)
+    verts = verts.astype(np.float64) + grid.origin
+    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64)
+    return drop_unused_vertices(verts, faces)
 
 
 def drop_unused_vertices(verts: np.ndarray, faces: np.ndarray):

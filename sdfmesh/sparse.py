@@ -173,7 +173,12 @@ def _keep_near(block, start, h, rng, near_v, near_i, limit):
 
 def _weld(verts, faces, seam_rows, seam_keys):
     """Merge the seam vertices that lie on the same grid edge; drop the copies."""
-    from .meshing import _weld_rows
-
-    verts, faces = _weld_rows(verts, faces, seam_rows, seam_keys)
-    return verts, faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64)
+    unique, first, inverse = np.unique(seam_keys, return_index=True, return_inverse=True)
+    target = np.arange(len(verts))
+    target[seam_rows] = seam_rows[first][inverse]  # every copy points at the first one
+    used = np.zeros(len(verts), dtype=bool)
+    used[target] = True
+    renumber = np.cumsum(used) - 1
+    faces = renumber[target[faces]]
+    index_type = np.int32 if used.sum() < 2 ** 31 - 1 else np.int64
+    return verts[used], faces.astype(index_type)

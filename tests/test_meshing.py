@@ -180,23 +180,3 @@ def test_report_has_the_promised_fields(mesh):
         assert report["timings"][stage] >= 0
     assert report["euler_characteristic"] == 0 and report["genus"] == 1
     assert report["evaluations"] >= np.prod(report["grid_shape"])
-
-
-def test_two_process_marching_cubes_equals_one_call():
-    from sdfmesh import meshing
-    from sdfmesh.sampling import Evaluator
-
-    for node in (n.Menger(level=2), n.Sierpinski(level=3), n.Displace(n.Sphere(), amplitude=0.2, seed=1)):
-        grid = meshing.plan_grid(*node.bounds(), 70)
-        values = Evaluator(node).grid(grid, tie=meshing.TIE_FRACTION * grid.h)
-        one_v, one_f = meshing.marching_cubes(values, grid, workers=1)
-        two_v, two_f = meshing.marching_cubes(values, grid, workers=2)
-
-        def triangles(v, f):
-            keys = meshing._grid_edge_keys((v - grid.origin) / grid.h, grid.shape)[f]
-            r = np.argmin(keys, axis=1)
-            return set(map(tuple, np.stack([keys[np.arange(len(keys)), (r + k) % 3]
-                                            for k in range(3)], axis=1)))
-
-        assert len(two_v) == len(one_v)
-        assert triangles(two_v, two_f) == triangles(one_v, one_f)
