@@ -380,15 +380,15 @@ class Renderer:
 
     def _run(self, out: dict, s, i, lights, global_size):
         cl, ctx, queue = self.runtime.cl, self.runtime.context, self.runtime.queue
-        # On a CPU device USE_HOST_PTR lets the kernel write straight into the arrays.
-        flags = cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR
+        # Device buffers of their own, copied out: USE_HOST_PTR on NumPy arrays not
+        # aligned as the device asks crashed PoCL 3.0 now and then (sampling.py).
         names = ("rgb", "depth", "normals", "status")
-        bufs = [cl.Buffer(ctx, flags, hostbuf=out[n]) for n in names]
+        bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]
         inputs = [self._input(s), self._input(i), self._input(lights)]
         self._kernel.set_args(*bufs[:4], self._params, *inputs)
         cl.enqueue_nd_range_kernel(queue, self._kernel, global_size, None)
         for n, b in zip(names, bufs):
-            cl.enqueue_copy(queue, out[n], b)  # a no-op map on a CPU, a copy on a GPU
+            cl.enqueue_copy(queue, out[n], b)
         queue.finish()
 
     def _pack(self, camera: Camera, st: RenderSettings, tolerance: float):

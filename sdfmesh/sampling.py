@@ -90,16 +90,19 @@ class Evaluator:
         kernel = self._grid_kernel
         ox, oy, oz = (self.dtype(v) for v in grid.origin)
         shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
+        # A device buffer of its own, copied out after each slab.  USE_HOST_PTR on
+        # the NumPy slabs would save that copy, but their addresses are not
+        # aligned as the device asks (128 bytes), and PoCL 3.0 then crashed now
+        # and then, depending on where the allocator had put the arrays.
+        buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY,
+                        rows_per_slab * ny * nz * np.dtype(self.dtype).itemsize)
         for start in range(0, nx, rows_per_slab):
             stop = min(nx, start + rows_per_slab)
             slab = out[start:stop]
-            # On a CPU device USE_HOST_PTR lets the kernel write into the numpy array.
-            buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
-                            hostbuf=slab)
             kernel.set_args(buf, self._params, np.int32(ny), np.int32(nz), np.int32(start),
                             ox, oy, oz, self.dtype(grid.h), self.dtype(tie), *shift)
             cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks), None)
-            cl.enqueue_copy(self.runtime.queue, slab, buf)  # a no-op map on CPU, a copy on a GPU
+            cl.enqueue_copy(self.runtime.queue, slab, buf)
             _check_finite(slab, start, grid)
             if progress:
                 progress(stop, nx)
@@ -119,7 +122,7 @@ class Evaluator:
             return out
         ctx, queue = self.runtime.context, self.runtime.queue
         start_buf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=starts)
-        buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=out)
+        buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)  # not USE_HOST_PTR: see grid()
         ox, oy, oz = (self.dtype(v) for v in grid.origin)
         shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
         self._bricks_kernel.set_args(buf, self._params, start_buf, np.int32(n), ox, oy, oz,
