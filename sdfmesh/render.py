@@ -35,7 +35,7 @@ from .export import atomic_write, check_output_path
 from .kernels import read_kernel
 from .meshing import default_memory_budget, format_bytes
 from .nodes import Node
-from .runtime import Runtime, default_runtime
+from .runtime import Runtime, default_runtime, launch
 from .scene import Scene
 
 SHADOW_MODES = ("none", "hard", "soft")
@@ -386,7 +386,7 @@ class Renderer:
         bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]
         inputs = [self._input(s), self._input(i), self._input(lights)]
         self._kernel.set_args(*bufs[:4], self._params, *inputs)
-        cl.enqueue_nd_range_kernel(queue, self._kernel, global_size, None)
+        launch(queue, self._kernel, global_size)  # small work-groups: runtime.local_size
         for n, b in zip(names, bufs):
             cl.enqueue_copy(queue, out[n], b)
         queue.finish()

@@ -10,6 +10,7 @@ source of every program built.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import sys
@@ -145,6 +146,28 @@ class Runtime:
                               f"source and build log saved to {saved}") from e
         self._programs[key] = program
         return program
+
+
+# Work-items per work-group.  Each work-item already handles 16 points or rays as
+# vectors, so groups need not be large; left to itself PoCL took the whole row
+# count (3900 work-items) as one group, and its work-group loops then kept every
+# item's private double16 values on a worker thread's stack, which overflowed
+# now and then (a crash inside the kernel).
+MAX_GROUP = 16
+
+
+def local_size(global_size: tuple[int, ...]) -> tuple[int, ...]:
+    """A small work-group shape that divides the global size exactly."""
+    first = math.gcd(int(global_size[0]), MAX_GROUP) or 1
+    return (first,) + (1,) * (len(global_size) - 1)
+
+
+def launch(queue, kernel, global_size: tuple[int, ...]):
+    """Enqueue a kernel with an explicit small work-group (see local_size)."""
+    import pyopencl as cl
+
+    global_size = tuple(int(g) for g in global_size)
+    return cl.enqueue_nd_range_kernel(queue, kernel, global_size, local_size(global_size))
 
 
 def _numbered(source: str) -> str:

@@ -10,7 +10,7 @@ from .codegen import generate
 from .errors import NonFiniteError
 from .kernels import read_kernel
 from .nodes import Node
-from .runtime import Runtime, default_runtime
+from .runtime import Runtime, default_runtime, launch
 
 LANES = 16
 # The tie rule's direction, in voxels: a hundredth of a voxel, generic enough
@@ -69,7 +69,7 @@ class Evaluator:
         out = np.empty(padded, dtype=self.dtype)
         out_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
         self._points_kernel.set_args(out_buf, self._params, *bufs)
-        cl.enqueue_nd_range_kernel(q, self._points_kernel, (padded // LANES,), None)
+        launch(q, self._points_kernel, (padded // LANES,))
         cl.enqueue_copy(q, out, out_buf)
         self.evaluations += n
         return out[:n].astype(np.float64)
@@ -101,7 +101,7 @@ class Evaluator:
             slab = out[start:stop]
             kernel.set_args(buf, self._params, np.int32(ny), np.int32(nz), np.int32(start),
                             ox, oy, oz, self.dtype(grid.h), self.dtype(tie), *shift)
-            cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks), None)
+            launch(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks))
             cl.enqueue_copy(self.runtime.queue, slab, buf)
             _check_finite(slab, start, grid)
             if progress:
@@ -127,8 +127,7 @@ class Evaluator:
         shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
         self._bricks_kernel.set_args(buf, self._params, start_buf, np.int32(n), ox, oy, oz,
                                      self.dtype(grid.h), self.dtype(tie), *shift)
-        cl.enqueue_nd_range_kernel(queue, self._bricks_kernel, (len(starts) * n * n, -(-n // LANES)),
-                                   None)
+        launch(queue, self._bricks_kernel, (len(starts) * n * n, -(-n // LANES)))
         cl.enqueue_copy(queue, out, buf)
         self.evaluations += out.size
         if not np.isfinite(out).all():

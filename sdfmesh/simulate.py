@@ -49,7 +49,7 @@ from .kernels import read_kernel
 from .meshing import default_memory_budget, format_bytes
 from .nodes import Node
 from .progress import QUIET, Progress
-from .runtime import Runtime, default_runtime
+from .runtime import Runtime, default_runtime, launch
 from .scene import Scene
 
 LANES = 16
@@ -469,7 +469,7 @@ class _Packed:
 
     def _enqueue(self, kernel):
         cl = self.sim.runtime.cl
-        cl.enqueue_nd_range_kernel(self.sim.runtime.queue, kernel, (self.padded // LANES,), None)
+        launch(self.sim.runtime.queue, kernel, (self.padded // LANES,))  # see runtime.local_size
 
 
 def _normal_eps(tolerance: float) -> float:
