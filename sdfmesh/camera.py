@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import SceneError
+from .nodes import _show  # one way to quote a user's value in every message
 
 DEFAULT_WIDTH = 800
 DEFAULT_HEIGHT = 600
@@ -200,20 +201,6 @@ def _framing_distance(lo, hi, target, direction, up, fov, aspect, margin) -> flo
 # -- validation shared with the render settings ---------------------------------------
 def _num(v) -> str:
     return str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
-
-
-def _show(value) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, dict):
-        return "a table"
-    if isinstance(value, tuple):
-        return str(list(value))
-    if isinstance(value, np.ndarray):
-        return str(value.tolist())
-    return str(value)
 
 
 def is_number(v) -> bool:

@@ -86,13 +86,20 @@ def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0
     return a[pick] + u[:, None] * (b[pick] - a[pick]) + v[:, None] * (c[pick] - a[pick])
 
 
-def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float = 1e-4) -> np.ndarray:
-    """Newton steps p <- p - f(p) grad f / |grad f|^2, onto f = 0 (gradient by central differences)."""
+def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float = 1e-4,
+                       max_move: float | None = None) -> np.ndarray:
+    """Newton steps p <- p - f(p) grad f / |grad f|^2, onto f = 0 (gradient by central
+    differences).  With max_move, no point ends farther than that from where it started."""
     p = points.copy()
     for _ in range(steps):
         f = evaluate(p)
         grad = np.stack([(evaluate(p + eps * e) - evaluate(p - eps * e)) / (2 * eps)
                          for e in np.eye(3)], axis=1)
-        g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-12)
+        g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-20)
         p -= (f / g2)[:, None] * grad
+        if max_move is not None:
+            moved = p - points
+            length = np.linalg.norm(moved, axis=1)
+            too_far = length > max_move
+            p[too_far] = points[too_far] + moved[too_far] * (max_move / length[too_far])[:, None]
     return p

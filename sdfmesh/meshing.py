@@ -267,21 +267,10 @@ def estimate_sparse_peak_bytes(triangles: int, manifold3d: bool = True) -> int:
 def project_vertices(evaluate, verts: np.ndarray, h: float, steps: int = 3):
     """Move vertices onto f = 0 along the gradient, never more than one voxel.
 
-    Newton steps p <- p - f grad f / |grad f|^2 with central-difference gradients.
     A vertex whose step would leave the voxel around its start is stopped at
     the voxel's edge: where the gradient is not defined (a sharp edge, a crease
     of a distance bound) the step can point anywhere.
     """
-    p = verts.copy()
-    eps = 1e-3 * h
-    for _ in range(steps):
-        f = evaluate(p)
-        grad = np.stack([(evaluate(p + eps * e) - evaluate(p - eps * e)) / (2 * eps)
-                         for e in np.eye(3)], axis=1)
-        g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-20)
-        p -= (f / g2)[:, None] * grad
-        moved = p - verts
-        too_far = np.linalg.norm(moved, axis=1) > h
-        p[too_far] = verts[too_far] + moved[too_far] * (
-            h / np.linalg.norm(moved[too_far], axis=1))[:, None]
-    return p
+    from .geometry import project_to_surface
+
+    return project_to_surface(evaluate, verts, steps=steps, eps=1e-3 * h, max_move=h)

@@ -80,12 +80,17 @@ def _fmt(x: float) -> str:
 
 
 def _show(value) -> str:
+    """A value as a user wrote it, for error messages."""
     if isinstance(value, str):
         return repr(value)
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, dict):
         return "a table"
+    if isinstance(value, tuple):
+        return str(list(value))
+    if isinstance(value, np.ndarray):
+        return str(value.tolist())
     return str(value)
 
 
@@ -500,81 +505,73 @@ def _smin(a, b, k):
 
 
 class _Smooth(_Combine):
+    """Children folded pairwise with a smooth blend: `blend` in NumPy, `cl_blend` in OpenCL."""
+
     min_children = 2
     params = (Param("k", "float", 0.1, low=0, low_open=True, doc="blend radius"),)
     cl_files = ("smooth.cl",)
+    cl_blend: ClassVar[str] = ""  # OpenCL with {a}, {b}, {k}
+
+    @staticmethod
+    def blend(a, b, k):
+        raise NotImplementedError
+
+    def reference(self, p):
+        vals = self._child_values(p)
+        acc = vals[0]
+        for v in vals[1:]:
+            acc = self.blend(acc, v, self.k)
+        return acc
+
+    def emit(self, em, pt):
+        vs = self._child_vars(em, pt)
+        k = em.param(self.k)
+        acc = vs[0]
+        for v in vs[1:]:
+            acc = em.let(self.cl_blend.format(a=acc, b=v, k=k), self)
+        return acc
 
 
 @register
 class SmoothUnion(_Smooth):
     type_name = "smooth_union"
     doc = "union blended over a radius k (polynomial smooth min)"
+    cl_blend = "smooth_min({a}, {b}, {k})"
 
-    def reference(self, p):
-        vals = self._child_values(p)
-        acc = vals[0]
-        for v in vals[1:]:
-            acc = _smin(acc, v, self.k)
-        return acc
+    @staticmethod
+    def blend(a, b, k):
+        return _smin(a, b, k)
 
     def bounds(self):
         return _union_bounds(self.children, grow=self.k / 4)
-
-    def emit(self, em, pt):
-        vs = self._child_vars(em, pt)
-        k = em.param(self.k)
-        acc = vs[0]
-        for v in vs[1:]:
-            acc = em.let(f"smooth_min({acc}, {v}, {k})", self)
-        return acc
 
 
 @register
 class SmoothIntersection(_Smooth):
     type_name = "smooth_intersection"
     doc = "intersection blended over a radius k"
+    cl_blend = "smooth_max({a}, {b}, {k})"
 
-    def reference(self, p):
-        vals = self._child_values(p)
-        acc = vals[0]
-        for v in vals[1:]:
-            acc = -_smin(-acc, -v, self.k)
-        return acc
+    @staticmethod
+    def blend(a, b, k):
+        return -_smin(-a, -b, k)
 
     def bounds(self):
         return _intersection_bounds(self.children)
-
-    def emit(self, em, pt):
-        vs = self._child_vars(em, pt)
-        k = em.param(self.k)
-        acc = vs[0]
-        for v in vs[1:]:
-            acc = em.let(f"smooth_max({acc}, {v}, {k})", self)
-        return acc
 
 
 @register
 class SmoothDifference(_Smooth):
     type_name = "smooth_difference"
     doc = "the first child minus the others, blended over a radius k"
+    cl_blend = "smooth_max({a}, -{b}, {k})"
 
-    def reference(self, p):
-        vals = self._child_values(p)
-        acc = vals[0]
-        for v in vals[1:]:
-            acc = -_smin(-acc, v, self.k)
-        return acc
+    @staticmethod
+    def blend(a, b, k):
+        return -_smin(-a, b, k)
 
     def bounds(self):
         return self.children[0].bounds()
-
-    def emit(self, em, pt):
-        vs = self._child_vars(em, pt)
-        k = em.param(self.k)
-        acc = vs[0]
-        for v in vs[1:]:
-            acc = em.let(f"smooth_max({acc}, -{v}, {k})", self)
-        return acc
 
 
 # --------------------------------------------------------------------------
