@@ -105,3 +105,33 @@ def test_lipschitz_above_one_still_closes(mesh):
     assert rock.lipschitz() > 10
     result = mesh(rock, 96)
     assert result.check.manifold and result.check.components == 1 and result.check.genus == 0
+
+
+def test_grazing_rays_at_a_silhouette_hit_or_miss_as_geometry_says():
+    """Rays that skim a sphere: those missing it by more than the hit tolerance are misses,
+    those hitting it land at the analytic depth, and none runs out of steps."""
+    from sdfmesh.camera import Camera
+    from sdfmesh.render import Renderer, RenderSettings
+
+    radius = 0.7
+    camera = Camera(position=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), fov=40, width=160, height=120)
+    traced = Renderer(n.Sphere(radius=radius)).render(camera, RenderSettings(shadows="none"))
+    origins, directions = camera.rays()
+    b = np.einsum("...i,...i", origins, directions)
+    closest = np.sqrt(np.maximum(np.einsum("...i,...i", origins, origins) - b * b, 0))
+    miss_by = closest - radius  # > 0: the ray passes outside the sphere by this much
+    grazing = np.abs(miss_by) < 0.05 * radius  # the silhouette's neighbourhood
+    assert grazing.sum() > 100
+    tolerance = traced.tolerance * np.linalg.norm(camera.position)  # relative to distance
+    clearly_out = grazing & (miss_by > 2 * tolerance)
+    clearly_in = grazing & (miss_by < -2 * tolerance)
+    assert not traced.hit[clearly_out].any()
+    assert traced.hit[clearly_in].all()
+    depth = -b - np.sqrt(np.maximum(b * b - (np.einsum("...i,...i", origins, origins) - radius ** 2), 0))
+    # At grazing incidence a hit within `tolerance` of the surface can sit far along the ray:
+    # the allowed error is tolerance / cos(incidence), and cos is the sine of the miss angle.
+    cos_incidence = np.sqrt(np.maximum(1 - (closest / radius) ** 2, 1e-12))
+    hit = clearly_in & traced.hit
+    err = np.abs(traced.depth[hit] - depth[hit])
+    assert np.all(err <= 2 * tolerance / cos_incidence[hit] + 1e-5)
+    assert traced.out_of_steps == 0
