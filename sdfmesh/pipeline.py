@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import resource
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,35 @@ def plan(scene: Scene | Node, resolution: int | None = None):
     return meshing.plan_grid(lo, hi, resolution or scene.mesh.resolution)
 
 
+class _Stopwatch:
+    """Seconds per stage, for the report's `timings`."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+        self.timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t = time.perf_counter()
+        yield
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
+
+    def finish(self) -> dict[str, float]:
+        self.timings["total"] = time.perf_counter() - self.start
+        return self.timings
+
+
+@dataclass
+class _Meshed:
+    """What sampling and marching cubes hand on: the mesh and the samples near it."""
+
+    verts: np.ndarray
+    faces: np.ndarray
+    near_values: np.ndarray
+    near_index: np.ndarray
+    band: sparse.Band | None
+
+
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
                max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
                progress: Progress = QUIET, use_manifold3d: bool = True,
@@ -71,130 +101,81 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     triangles as "dense", with memory that grows with the surface); "dense" fills
     the whole grid; "auto" (the default) takes dense when most bricks hold surface
     (a Menger sponge: nothing to skip, and one large marching-cubes call is faster
-    than thousands of small ones) and the grid fits the budget, else sparse.  project: move each vertex onto f = 0 along the gradient
-    (bounded to a voxel), which lowers the error on smooth surfaces.
-
+    than thousands of small ones) and the grid fits the budget, else sparse.
+    project: move each vertex onto f = 0 along the gradient (at most a voxel).
     thicken: grow the solid by this distance before meshing ("auto": 1.5 voxels),
     so that parts touching at single points (the Sierpinski tetrahedron's) join
     into one printable solid.  remove_specks: drop parts smaller than 2 voxels of
     volume, which sampling leaves at sharp tips; they are counted either way.
     """
     scene = _as_scene(scene)
-    start = time.perf_counter()
-    timings: dict[str, float] = {}
+    watch = _Stopwatch()
+    if method not in ("auto", "sparse", "dense"):
+        raise UsageError(f"--method: must be auto, sparse or dense, got {method!r}")
     precision = precision or scene.mesh.precision
     resolution = resolution or scene.mesh.resolution
     lo, hi = scene_bounds(scene)
-    grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
     root, thickness = _thickened(scene.root, thicken, float(np.max(hi - lo)), resolution)
-    if thickness:
-        lo, hi = lo - thickness, hi + thickness
-        grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
-    if method not in ("auto", "sparse", "dense"):
-        raise UsageError(f"--method: must be auto, sparse or dense, got {method!r}")
+    lo, hi = lo - thickness, hi + thickness
+    grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
-    requested = method
     if method == "dense":
         meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
-    t = time.perf_counter()
-    codegen.generate(root)  # timed on its own; Evaluator repeats this cheap step
-    timings["codegen"] = time.perf_counter() - t
-    t = time.perf_counter()
-    runtime = default_runtime()
-    evaluator = Evaluator(root, precision=precision, runtime=runtime)
-    timings["build"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
-    if method == "auto":
-        _check_sparse_memory(triangles, budget, resolution, use_manifold3d)  # the leaner must fit
-        method = _choose_method(evaluator, grid, root.lipschitz(), itemsize, budget, triangles,
-                                use_manifold3d)
-    if method == "dense":
-        estimate = meshing.check_memory(grid, itemsize, budget, triangles, use_manifold3d)
-    else:
-        estimate = _check_sparse_memory(triangles, budget, resolution, use_manifold3d)
-    timings["plan"] = time.perf_counter() - t
-
-    tie = meshing.TIE_FRACTION * grid.h
-    band = None
-    if method == "dense":
-        progress.stage("sampling")
-        t = time.perf_counter()
-        values = evaluator.grid(grid, tie=tie, progress=progress.update)
-        timings["sample"] = time.perf_counter() - t
-        meshing.check_outer_layer(values, grid)
-        near_values, near_index = meshing.near_surface_samples(values, grid)
-        progress.stage("meshing")
-        t = time.perf_counter()
-        verts, faces = meshing.marching_cubes(values, grid)
-        del values
-        timings["mesh"] = time.perf_counter() - t
-    else:
-        progress.stage("meshing")
-        t = time.perf_counter()
-        band = sparse.mesh_band(evaluator, grid, root.lipschitz(), tie, progress=progress.update)
-        verts, faces = grid.origin + grid.h * band.verts, band.faces
-        near_values, near_index = band.near_values, band.near_index
-        timings["sample"], timings["mesh"] = band.sample_seconds, band.mesh_seconds
+    with watch.stage("codegen"):
+        codegen.generate(root)  # timed on its own; Evaluator repeats this cheap step
+    with watch.stage("build"):
+        runtime = default_runtime()
+        evaluator = Evaluator(root, precision=precision, runtime=runtime)
+    with watch.stage("plan"):
+        triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
+        chosen, estimate = _plan_method(method, evaluator, grid, itemsize, budget, triangles,
+                                        resolution, use_manifold3d)
+    meshed = _sample_and_mesh(chosen, evaluator, grid, watch, progress)
 
     warnings = _feature_warnings(root, grid, resolution)
     sign_errors = (0, 0)
     if precision == "float":
-        t = time.perf_counter()
-        sign_errors = meshing.float32_sign_errors(
-            Evaluator(root, precision="double", runtime=runtime), near_values, near_index, grid)
-        timings["precision_check"] = time.perf_counter() - t
+        with watch.stage("precision_check"):
+            sign_errors = meshing.float32_sign_errors(
+                Evaluator(root, precision="double", runtime=runtime), meshed.near_values,
+                meshed.near_index, grid)
         if sign_errors[0]:
             warnings.append(f"float32 gave the wrong sign at {sign_errors[0]} of {sign_errors[1]} "
                             "samples checked near the surface; use --precision double")
 
-    t = time.perf_counter()
     speck_volume = 2 * grid.h ** 3
-    specks_removed = 0
-    if remove_specks:
-        verts, faces, specks_removed = meshing.remove_small_parts(verts, faces, speck_volume)
-    flipped = None
-    if project:
-        before = _face_normals(verts, faces)
-        verts = meshing.project_vertices(evaluator.points, verts, grid.h)
-        flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
-        if flipped:
-            warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
-                            "gradient is undefined); the mesh checks below count what that broke")
-    timings["clean"] = time.perf_counter() - t
-
+    with watch.stage("clean"):
+        verts, faces, specks_removed, flipped = _clean(meshed, evaluator, grid, speck_volume,
+                                                       remove_specks, project, warnings)
     progress.stage("checking")
-    t = time.perf_counter()
-    check = check_mesh(verts, faces, use_manifold3d=use_manifold3d)
-    volumes = meshing.component_volumes(verts, faces) if check.components > 1 else np.array(
-        [check.volume])
+    with watch.stage("validate"):
+        check = check_mesh(verts, faces, use_manifold3d=use_manifold3d)
+        volumes = (meshing.component_volumes(verts, faces) if check.components > 1
+                   else np.array([check.volume]))
+        vertex_error = (np.abs(evaluator.points(verts)) / root.lipschitz() / grid.h if len(verts)
+                        else np.zeros(1))
     specks = int(np.sum(volumes < speck_volume))
     if specks:
         warnings.append(f"{specks} tiny parts (under 2 voxels of volume) from sampling sharp tips; "
                         "--remove-specks drops them")
-    lipschitz = root.lipschitz()
-    vertex_error = np.abs(evaluator.points(verts)) / lipschitz / grid.h if len(verts) else np.zeros(1)
-    timings["validate"] = time.perf_counter() - t
     progress.done()
-    timings["total"] = time.perf_counter() - start
-
+    band = meshed.band
     report = {
         **check.as_dict(),
         "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None,
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
-        "method": method,
-        "method_requested": requested,
+        "method": chosen,
+        "method_requested": method,
         "projected": project,
         "flipped_by_projection": flipped,
         "bricks": None if band is None else {"total": band.bricks, "sampled": band.kept,
                                              "meshed": band.meshed, "cells": sparse.BRICK},
         "grid_shape": list(grid.shape),
         "voxel_size": grid.h,
-        "lipschitz": lipschitz,
+        "lipschitz": root.lipschitz(),
         "distance_kind": root.distance_kind(),
         "precision": precision,
         "float32_sign_errors": sign_errors[0],
@@ -206,7 +187,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "smallest_part_volume": float(volumes.min()) if len(volumes) else None,
         "evaluations": evaluator.evaluations,
         "device": runtime.info.label,
-        "timings": timings,
+        "timings": watch.finish(),
         "memory_estimate_bytes": estimate,
         "triangles_estimate": triangles,
         "peak_memory_bytes": peak_memory_bytes(),
@@ -216,6 +197,55 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "tree": scene.root.to_dict(),
     }
     return MeshResult(verts, faces, check, grid, report)
+
+
+def _plan_method(method, evaluator, grid, itemsize, budget, triangles, resolution, manifold3d):
+    """The method to use and its memory estimate; refuses what cannot fit, before allocating."""
+    if method == "auto":
+        _check_sparse_memory(triangles, budget, resolution, manifold3d)  # the leaner must fit
+        method = _choose_method(evaluator, grid, evaluator.root.lipschitz(), itemsize, budget,
+                                triangles, manifold3d)
+    if method == "dense":
+        return method, meshing.check_memory(grid, itemsize, budget, triangles, manifold3d)
+    return method, _check_sparse_memory(triangles, budget, resolution, manifold3d)
+
+
+def _sample_and_mesh(method, evaluator, grid, watch, progress) -> _Meshed:
+    tie = meshing.TIE_FRACTION * grid.h
+    if method == "sparse":
+        progress.stage("meshing")
+        band = sparse.mesh_band(evaluator, grid, evaluator.root.lipschitz(), tie,
+                                progress=progress.update)
+        watch.timings["sample"], watch.timings["mesh"] = band.sample_seconds, band.mesh_seconds
+        return _Meshed(grid.origin + grid.h * band.verts, band.faces, band.near_values,
+                       band.near_index, band)
+    progress.stage("sampling")
+    with watch.stage("sample"):
+        values = evaluator.grid(grid, tie=tie, progress=progress.update)
+    meshing.check_outer_layer(values, grid)
+    near_values, near_index = meshing.near_surface_samples(values, grid)
+    progress.stage("meshing")
+    with watch.stage("mesh"):
+        verts, faces = meshing.marching_cubes(values, grid)
+    return _Meshed(verts, faces, near_values, near_index, None)
+
+
+def _clean(meshed, evaluator, grid, speck_volume, remove_specks, project, warnings):
+    """Optional clean-up: drop specks, project onto the surface.  Returns the mesh, the
+    number of parts removed and the number of triangles projection turned over."""
+    verts, faces = meshed.verts, meshed.faces
+    removed = 0
+    if remove_specks:
+        verts, faces, removed = meshing.remove_small_parts(verts, faces, speck_volume)
+    flipped = None
+    if project:
+        before = _face_normals(verts, faces)
+        verts = meshing.project_vertices(evaluator.points, verts, grid.h)
+        flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
+        if flipped:
+            warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
+                            "gradient is undefined); the mesh checks below count what that broke")
+    return verts, faces, removed, flipped
 
 
 AUTO_DENSE_FRACTION = 0.6  # above this share of bricks near the surface, dense is faster
