@@ -43,11 +43,15 @@ ERROR_SAMPLES = 40_000
 
 
 def examples_dir() -> Path:
+    """The example scenes: inside the installed package, or a source checkout's folder."""
     here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "examples", Path.cwd() / "examples"):
+    for candidate in (here / "examples", here.parent / "examples"):
         if candidate.is_dir():
             return candidate
-    raise FileNotFoundError("the examples folder was not found; run from the sdfmesh checkout")
+    from .errors import UsageError
+
+    raise UsageError(f"the example scenes are missing: looked in {here / 'examples'} and "
+                     f"{here.parent / 'examples'}; reinstall sdfmesh")
 
 
 def load(key):

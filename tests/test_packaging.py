@@ -12,10 +12,20 @@ def test_kernels_are_found():
         assert (kernel_dir() / name).is_file()
 
 
+def test_the_bench_finds_the_example_scenes():
+    from sdfmesh.bench import SCENES, examples_dir
+
+    for _, file, _ in SCENES.values():
+        if file:
+            assert (examples_dir() / file).is_file()
+
+
 def test_an_installed_package_reads_its_own_copy():
     package = Path(sdfmesh.__file__).resolve().parent
     site = Path(sysconfig.get_paths()["purelib"]).resolve()
     if site in package.parents:  # installed (CI installs non-editable)
         assert kernel_dir() == package / "kernels"
+        from sdfmesh.bench import examples_dir
+        assert examples_dir() == package / "examples"
     else:  # a source checkout: the top-level kernels/ folder
         assert kernel_dir() == package.parent / "kernels"
