@@ -35,10 +35,10 @@ METHODS = ("dense", "sparse", "sparse+project", "numpy+skimage")
 RESOLUTIONS = (64, 128, 256)
 QUICK_RESOLUTIONS = (48, 96)
 # The NumPy reference is 10-1000x slower than the kernels: the baseline runs up to
-# 260^3 samples where it takes seconds (sphere, Menger, Sierpinski), 140^3 where
+# resolution 256 where that takes seconds (sphere, Menger, Sierpinski), 128 where
 # it takes minutes (noise with warp, the Mandelbulb).
-BASELINE_MAX_SAMPLES = {"rock": 140 ** 3, "mandelbulb": 140 ** 3}
-BASELINE_DEFAULT_MAX = 260 ** 3
+BASELINE_MAX_RESOLUTION = {"rock": 128, "mandelbulb": 128}
+BASELINE_DEFAULT_MAX = 256
 ERROR_SAMPLES = 40_000
 
 
@@ -145,8 +145,8 @@ def sweep(scenes, resolutions, methods, repeat, workdir: Path, log=print) -> lis
     for key in scenes:
         for res in resolutions:
             for method in methods:
-                limit = BASELINE_MAX_SAMPLES.get(key, BASELINE_DEFAULT_MAX)
-                if method == "numpy+skimage" and (res + 5) ** 3 > limit:
+                limit = BASELINE_MAX_RESOLUTION.get(key, BASELINE_DEFAULT_MAX)
+                if method == "numpy+skimage" and res > limit:
                     continue
                 record = _point(key, res, method, repeat, workdir)
                 records.append(record)

@@ -35,7 +35,29 @@ def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
         pick = mask & ~decided
         out[pick] = point[pick]
         decided |= pick
+    degenerate = ~np.all(np.isfinite(out), axis=1)  # zero-area triangles: their edges
+    if degenerate.any():
+        out[degenerate] = _closest_on_edges(p[degenerate], a[degenerate], b[degenerate],
+                                            c[degenerate])
     return out
+
+
+def _closest_on_edges(p, a, b, c):
+    """The closest point of the three edges (for triangles with no area)."""
+    best, best_d = None, None
+    for s, e in ((a, b), (b, c), (c, a)):
+        d = e - s
+        length2 = np.einsum("ij,ij->i", d, d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(length2 > 0, np.einsum("ij,ij->i", p - s, d) / length2, 0.0)
+        q = s + np.clip(t, 0, 1)[:, None] * d
+        dist = np.linalg.norm(q - p, axis=1)
+        if best is None:
+            best, best_d = q, dist
+        else:
+            closer = dist < best_d
+            best[closer], best_d[closer] = q[closer], dist[closer]
+    return best
 
 
 def distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray,
