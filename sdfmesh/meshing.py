@@ -116,18 +116,10 @@ def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
     a fractal's D overestimates once the detail is resolved: the estimate errs
     on the safe side.
     """
-    counts = []
-    coarse = (64, 128)  # fine enough that a level-3 sponge's dimension reads close to 2
-    for r in coarse:
-        g = plan_grid(lo, hi, r)
-        v = evaluator.grid(g) < 0
-        changes = np.zeros(tuple(s - 1 for s in v.shape), dtype=bool)
-        for dx in (0, 1):
-            for dy in (0, 1):
-                for dz in (0, 1):
-                    corner = v[dx:dx + changes.shape[0], dy:dy + changes.shape[1], dz:dz + changes.shape[2]]
-                    changes |= corner != v[:-1, :-1, :-1]
-        counts.append(max(int(changes.sum()), 1))
+    # Fine enough that a level-3 sponge's dimension reads close to 2; finer still for
+    # large meshes, where an overestimate would refuse what fits.
+    coarse = (64, 128) if resolution < 1024 else (128, 256)
+    counts = [max(_surface_cells(evaluator, plan_grid(lo, hi, r)), 1) for r in coarse]
     dimension = float(np.clip(np.log2(counts[1] / counts[0]), 2.0, 3.0))
     cells = counts[1] * (resolution / coarse[1]) ** dimension
     return int(2.2 * cells)
@@ -218,6 +210,28 @@ def remove_small_parts(verts, faces, min_volume: float):
     return verts, faces, removed
 
 
+def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> int:
+    """Cells whose corners differ in sign, counted a slab of x at a time (little memory)."""
+    from dataclasses import replace
+
+    nx = grid.shape[0]
+    total = 0
+    for start in range(0, nx - 1, rows):
+        stop = min(nx, start + rows + 1)  # one shared row with the next slab
+        slab = replace(grid, origin=grid.origin + np.array([start * grid.h, 0, 0]),
+                       shape=(stop - start,) + tuple(grid.shape[1:]))
+        inside = evaluator.grid(slab) < 0
+        cells = tuple(s - 1 for s in inside.shape)
+        first = inside[:-1, :-1, :-1]
+        changed = np.zeros(cells, dtype=bool)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    changed |= inside[dx:dx + cells[0], dy:dy + cells[1], dz:dz + cells[2]] != first
+        total += int(changed.sum())
+    return total
+
+
 def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: float = 2.0) -> int:
     """The resolution at which `feature` spans `cells` voxels."""
     return int(math.ceil(resolution * cells * grid.h / feature))
@@ -255,12 +269,17 @@ def float32_sign_errors(evaluator_double, near_values: np.ndarray, near_index: n
     return int(np.sum((near_values < 0) != (exact < 0))), int(len(near_values))
 
 
+# Narrow-band meshing keeps every brick's piece until they are joined and welded:
+# measured on Menger level 3 at 1024 (51.6 M triangles, 14.2 GiB with own checks
+# only), about 140 bytes per triangle beyond the dense path's.
+SPARSE_EXTRA_BYTES_PER_TRIANGLE = 140
+
+
 def estimate_sparse_peak_bytes(triangles: int, manifold3d: bool = True) -> int:
-    """Narrow-band meshing holds no grid: the mesh (twice while the bricks' pieces are
-    joined), one batch of bricks, and a margin."""
+    """Narrow-band meshing holds no grid: the mesh and its pieces, one batch of bricks."""
     from .sparse import BATCH_BYTES
 
-    mesh = triangle_bytes(triangles, manifold3d) + 50 * triangles  # pieces + joined copy
+    mesh = triangle_bytes(triangles, manifold3d) + SPARSE_EXTRA_BYTES_PER_TRIANGLE * triangles
     return int(mesh) + 2 * BATCH_BYTES + 64 * 2 ** 20
 
 

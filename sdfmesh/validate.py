@@ -217,8 +217,7 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
 
     start, end = _half_edges(faces)
     edges = _edge_topology(start, end, nv)
-    volume, areas = _volume_and_areas(verts, faces)
-    degenerate = int(np.sum(areas <= 0))
+    volume, area, degenerate = _volume_and_areas(verts, faces)
     n_used = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=nv)))
     pinch = 0
     if edges.twin is not None:
@@ -240,17 +239,29 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
         boundary_edges=edges.boundary, nonmanifold_edges=edges.nonmanifold,
         misoriented_edges=edges.misoriented, pinch_vertices=pinch,
         degenerate_triangles=degenerate, components=components, euler_characteristic=chi,
-        genus=genus, volume=volume, area=float(areas.sum()), manifold3d_status=status,
+        genus=genus, volume=volume, area=area, manifold3d_status=status,
         manifold3d_triangles=m_tris, manifold3d_volume=m_vol, problems=problems)
 
 
-def _volume_and_areas(verts, faces):
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    u, w = b - a, c - a
-    cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1], u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
-                      u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)  # np.cross is 3x slower
-    volume = float(np.einsum("ij,ij->", a, cross) / 6.0)
-    return volume, 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
+def _volume_and_areas(verts, faces, chunk: int = 1 << 20):
+    """Signed volume, total area and the number of zero-area triangles.
+
+    In chunks of faces: the corner gathers and cross products of all faces at
+    once would take about 150 bytes per triangle.
+    """
+    volume, area, degenerate = 0.0, 0.0, 0
+    for s in range(0, len(faces), chunk):
+        f = faces[s:s + chunk]
+        a, b, c = verts[f[:, 0]], verts[f[:, 1]], verts[f[:, 2]]
+        u, w = b - a, c - a
+        cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1],
+                          u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
+                          u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)  # np.cross is slower
+        areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
+        volume += float(np.einsum("ij,ij->", a, cross) / 6.0)
+        area += float(areas.sum())
+        degenerate += int(np.sum(areas <= 0))
+    return volume, area, degenerate
 
 
 def _problems(edges, pinch, degenerate, closed_manifold, volume) -> list[str]:
