@@ -13,6 +13,30 @@ inline vreal sample_jitter(int i, int j, int16 k) {
     return convert_vreal(h >> 8) * (real)(2.0 / 16777215.0) - 1;
 }
 
+// One sample per lane at grid index (i, j, k): the SDF with the tie rule and the jitter.
+inline vreal grid_sample(vreal x, vreal y, vreal z, int i, int j, int16 k,
+                         __global const real *P, real tie,
+                         real shift_x, real shift_y, real shift_z) {
+    vreal d = scene_sdf(x, y, z, P);
+    vmask tied = fabs(d) < tie;
+    if (any(tied)) {
+        vreal shifted = scene_sdf(x + shift_x, y + shift_y, z + shift_z, P);
+        d = where(tied, where(shifted < 0, (vreal)(-tie), (vreal)tie), d);
+    }
+    return d + (real)0.01 * tie * sample_jitter(i, j, k);  // never flips a sign: |d| >= tie
+}
+
+// Store the first `count` lanes: one vector store when all 16 exist.
+inline void store_lanes(__global real *dst, vreal d, int count) {
+    if (count >= LANES) {
+        vstore_real(d, 0, dst);
+    } else {
+        real lanes[LANES];
+        vstore_real(d, 0, lanes);
+        for (int l = 0; l < count; l++) dst[l] = lanes[l];
+    }
+}
+
 // A dense grid of nx*ny*nz samples, z fastest (C order, indexing "ij").
 // One work-item fills LANES consecutive z samples of one (i, j) row; the last
 // block of a row stores only the lanes that exist.
@@ -36,21 +60,8 @@ __kernel void sample_grid(__global real *out, __global const real *P,
     vreal x = (vreal)(ox + h * i);
     vreal y = (vreal)(oy + h * j);
     vreal z = oz + h * convert_vreal(kb + LANE_INDEX);
-    vreal d = scene_sdf(x, y, z, P);
-    vmask tied = fabs(d) < tie;
-    if (any(tied)) {
-        vreal shifted = scene_sdf(x + shift_x, y + shift_y, z + shift_z, P);
-        d = where(tied, where(shifted < 0, (vreal)(-tie), (vreal)tie), d);
-    }
-    d += (real)0.01 * tie * sample_jitter(i, j, kb + LANE_INDEX);  // never flips a sign: |d| >= tie
-    __global real *dst = out + (size_t)row * nz + kb;
-    if (kb + LANES <= nz) {
-        vstore_real(d, 0, dst);
-    } else {
-        real lanes[LANES];
-        vstore_real(d, 0, lanes);
-        for (int l = 0; l < nz - kb; l++) dst[l] = lanes[l];
-    }
+    vreal d = grid_sample(x, y, z, i, j, kb + LANE_INDEX, P, tie, shift_x, shift_y, shift_z);
+    store_lanes(out + (size_t)row * nz + kb, d, nz - kb);
 }
 
 // Arbitrary points, as three arrays padded to a multiple of LANES.
@@ -81,19 +92,6 @@ __kernel void sample_bricks(__global real *out, __global const real *P,
     vreal x = (vreal)(ox + h * i);
     vreal y = (vreal)(oy + h * j);
     vreal z = oz + h * convert_vreal(k0 + LANE_INDEX);
-    vreal d = scene_sdf(x, y, z, P);
-    vmask tied = fabs(d) < tie;
-    if (any(tied)) {
-        vreal shifted = scene_sdf(x + shift_x, y + shift_y, z + shift_z, P);
-        d = where(tied, where(shifted < 0, (vreal)(-tie), (vreal)tie), d);
-    }
-    d += (real)0.01 * tie * sample_jitter(i, j, k0 + LANE_INDEX);  // as in sample_grid
-    __global real *dst = out + (size_t)row * n + kb;
-    if (kb + LANES <= n) {
-        vstore_real(d, 0, dst);
-    } else {
-        real lanes[LANES];
-        vstore_real(d, 0, lanes);
-        for (int l = 0; l < n - kb; l++) dst[l] = lanes[l];
-    }
+    vreal d = grid_sample(x, y, z, i, j, k0 + LANE_INDEX, P, tie, shift_x, shift_y, shift_z);
+    store_lanes(out + (size_t)row * n + kb, d, n - kb);
 }
