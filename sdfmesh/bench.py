@@ -13,6 +13,9 @@ Methods:
   sparse+project   sparse, then vertices projected onto the surface
   numpy+skimage    the plain baseline: the float64 NumPy reference on the same
                    grid, scikit-image's marching cubes, no checks
+  fogleman-sdf     fogleman/sdf's mesher (the `sdf` package, e.g. `pip install sdfcad`)
+                   on the same bounds and step, given the same float64 NumPy
+                   reference as its distance function; only when it is installed
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ SCENES = {  # label, example file, overrides
     "rock": ("fBM rock (warp)", "rock.toml", []),
     "mandelbulb": ("Mandelbulb p=8", "mandelbulb.toml", []),
 }
-METHODS = ("dense", "sparse", "sparse+project", "numpy+skimage")
+METHODS = ("dense", "sparse", "sparse+project", "numpy+skimage", "fogleman-sdf")
+BASELINES = ("numpy+skimage", "fogleman-sdf")  # driven by the slow NumPy reference
 RESOLUTIONS = (64, 128, 256)
 QUICK_RESOLUTIONS = (48, 96)
 # The NumPy reference is 10-1000x slower than the kernels: the baseline runs up to
@@ -72,6 +76,8 @@ def run_point(key: str, res: int, method: str, mesh_out: str | None) -> dict:
     scene = load(key)
     if method == "numpy+skimage":
         verts, faces, info = _baseline(scene, res)
+    elif method == "fogleman-sdf":
+        verts, faces, info = _fogleman(scene, res)
     else:
         import sdfmesh
 
@@ -112,6 +118,44 @@ def _baseline(scene, res):
         "genus": None, "peak": peak_memory_bytes(), "device": "NumPy (CPU)"}
 
 
+def fogleman_available() -> bool:
+    try:
+        import sdf  # noqa: F401  (fogleman/sdf, or its fork sdfcad)
+    except ImportError:
+        return False
+    return hasattr(sdf, "sdf3") and hasattr(sdf, "mesh")
+
+
+def _fogleman(scene, res):
+    """fogleman/sdf meshing the same bounds at the same step, with our reference as its SDF."""
+    import numpy as np
+    import sdf as fsdf
+    import trimesh
+
+    from . import meshing
+    from .pipeline import peak_memory_bytes, scene_bounds
+
+    lo, hi = scene_bounds(scene)
+    grid = meshing.plan_grid(lo, hi, res)
+    far = grid.origin + grid.h * (np.asarray(grid.shape) - 1)
+    evaluations = [0]
+
+    def distance(p):
+        evaluations[0] += len(p)
+        return scene.root.reference(np.asarray(p, dtype=np.float64))
+
+    shape = fsdf.sdf3(lambda: distance)()
+    start = time.perf_counter()
+    points = fsdf.mesh.generate(shape, step=grid.h, bounds=(tuple(grid.origin), tuple(far)),
+                                workers=2, verbose=False)
+    elapsed = time.perf_counter() - start
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    mesh = trimesh.Trimesh(vertices=points, faces=np.arange(len(points)).reshape(-1, 3))  # welds
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), {
+        "time": elapsed, "sample_time": elapsed, "evaluations": evaluations[0], "closed": None,
+        "genus": None, "peak": peak_memory_bytes(), "device": "NumPy (CPU)"}
+
+
 def measure_error(key: str, res: int, mesh_file: str) -> dict:
     """Hausdorff (two-sided, in voxels) and volume error, measured outside the timing."""
     import numpy as np
@@ -146,7 +190,9 @@ def sweep(scenes, resolutions, methods, repeat, workdir: Path, log=print) -> lis
         for res in resolutions:
             for method in methods:
                 limit = BASELINE_MAX_RESOLUTION.get(key, BASELINE_DEFAULT_MAX)
-                if method == "numpy+skimage" and res > limit:
+                if method in BASELINES and res > limit:
+                    continue
+                if method == "fogleman-sdf" and not fogleman_available():
                     continue
                 record = _point(key, res, method, repeat, workdir)
                 records.append(record)
@@ -198,7 +244,7 @@ def plot(records: list[dict], path: Path) -> Path:
     good = [r for r in records if "error" not in r]
     scenes = sorted({r["scene"] for r in good}, key=list(SCENES).index)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    markers = dict(zip(METHODS, "os^x"))
+    markers = dict(zip(METHODS, "os^xd"))
     colours = dict(zip(SCENES, ("C0", "C1", "C2", "C3", "C4")))
     for ax, (metric, label) in zip(axes, (("hausdorff_voxels", "Hausdorff error (voxels)"),
                                           ("volume_error", "|volume error|"))):
@@ -208,7 +254,7 @@ def plot(records: list[dict], path: Path) -> Path:
                              and r["method"] == method and r.get(metric) is not None)
                 if pts:
                     ax.plot(*zip(*pts), marker=markers[method], color=colours[key],
-                            linestyle="-" if method != "numpy+skimage" else ":",
+                            linestyle="-" if method not in BASELINES else ":",
                             label=f"{SCENES[key][0]}, {method}")
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -269,8 +315,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as work:
         records = sweep(scenes, resolutions, methods, args.repeat, Path(work),
                         log=lambda line: print(line, flush=True))
-    device = next((r["device"] for r in records if r.get("device", "").startswith("pthread")
-                   or (r.get("method") != "numpy+skimage" and "device" in r)), "unknown")
+    device = next((r["device"] for r in records
+                   if r.get("method") not in BASELINES and "device" in r), "unknown")
     note = (f"\nDevice: {device}; {args.repeat} runs per point (median time); peak memory "
             "includes manifold3d's child process. Errors measured after the timing.\n")
     (out / "bench.md").write_text(HEADER + "\n" + "\n".join(row(r) for r in records) + "\n" + note)

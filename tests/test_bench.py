@@ -33,3 +33,14 @@ def test_a_small_sweep_writes_table_json_and_plot(tmp_path, capsys):
 def test_bad_bench_flags_exit_2(args, message, capsys, tmp_path):
     assert cli.main(["bench", *args, "--out", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_fogleman_sdf_is_left_out_when_it_is_not_installed(tmp_path, monkeypatch):
+    from sdfmesh import bench
+
+    monkeypatch.setattr(bench, "fogleman_available", lambda: False)
+    calls = []
+    monkeypatch.setattr(bench, "_point", lambda key, res, method, repeat, work: calls.append(method))
+    monkeypatch.setattr(bench, "row", lambda r: "")
+    bench.sweep(["sphere"], [24], ["dense", "fogleman-sdf"], 1, tmp_path, log=lambda line: None)
+    assert calls == ["dense"]
