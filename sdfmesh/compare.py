@@ -195,10 +195,9 @@ def _rms(x) -> float:
 
 
 def _volume_area(root, verts, faces) -> dict:
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    cross = np.cross(b - a, c - a)
-    volume = float(np.einsum("ij,ij->", a, cross) / 6)
-    area = float(0.5 * np.linalg.norm(cross, axis=1).sum())
+    from .validate import volume_and_area
+
+    volume, area, _ = volume_and_area(np.asarray(verts, dtype=np.float64), faces)
     out = {"volume": volume, "area": area, "analytic_volume": root.analytic_volume(),
            "analytic_area": root.analytic_area()}
     for name in ("volume", "area"):

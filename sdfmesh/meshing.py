@@ -189,21 +189,23 @@ def component_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarra
     return count, labels[faces[:, 0]]
 
 
-def component_volumes(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Enclosed volume of each connected part, largest first."""
+def _part_volumes(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A part label per face, and the volume each part encloses."""
     count, face_label = component_labels(faces, len(verts))
     a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
     per_face = np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0
-    volumes = np.bincount(face_label, weights=per_face, minlength=count)
-    return np.sort(volumes[volumes != 0] if count else volumes)[::-1]
+    return face_label, np.bincount(face_label, weights=per_face, minlength=count)
+
+
+def component_volumes(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Enclosed volume of each connected part, largest first."""
+    _, volumes = _part_volumes(verts, faces)
+    return np.sort(volumes[volumes != 0])[::-1]
 
 
 def remove_small_parts(verts, faces, min_volume: float):
     """Drop connected parts that enclose less than min_volume (sampling specks at sharp tips)."""
-    count, face_label = component_labels(faces, len(verts))
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    per_face = np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0
-    volumes = np.bincount(face_label, weights=per_face, minlength=count)
+    face_label, volumes = _part_volumes(verts, faces)
     keep = volumes[face_label] >= min_volume
     removed = int(np.sum(volumes < min_volume))
     verts, faces = drop_unused_vertices(verts, faces[keep])
@@ -237,12 +239,13 @@ def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: f
     return int(math.ceil(resolution * cells * grid.h / feature))
 
 
-def near_surface_samples(values: np.ndarray, grid: Grid, count: int = 200_000, seed: int = 0):
-    """Samples within 2 voxels of the surface (a random subset): their values and indices."""
+def near_surface_samples(values: np.ndarray, h: float, count: int = 200_000, rng=None):
+    """Samples within 2 voxels of the surface (a random subset of at most `count`): their
+    values and their indices in `values`."""
     flat = values.ravel()
-    near = np.flatnonzero(np.abs(flat) < 2 * grid.h)
+    near = np.flatnonzero(np.abs(flat) < 2 * h)
     if len(near) > count:
-        near = np.random.default_rng(seed).choice(near, count, replace=False)
+        near = (rng or np.random.default_rng(0)).choice(near, count, replace=False)
     return flat[near].astype(np.float64), np.stack(np.unravel_index(near, values.shape), axis=1)
 
 

@@ -124,10 +124,10 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
 
     with watch.stage("codegen"):
-        codegen.generate(root)  # timed on its own; Evaluator repeats this cheap step
+        generated = codegen.generate(root)
     with watch.stage("build"):
         runtime = default_runtime()
-        evaluator = Evaluator(root, precision=precision, runtime=runtime)
+        evaluator = Evaluator(root, precision=precision, runtime=runtime, generated=generated)
     with watch.stage("plan"):
         triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
         chosen, estimate = _plan_method(method, evaluator, grid, itemsize, budget, triangles,
@@ -139,7 +139,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if precision == "float":
         with watch.stage("precision_check"):
             sign_errors = meshing.float32_sign_errors(
-                Evaluator(root, precision="double", runtime=runtime), meshed.near_values,
+                Evaluator(root, precision="double", runtime=runtime, generated=generated),
+                meshed.near_values,
                 meshed.near_index, grid)
         if sign_errors[0]:
             warnings.append(f"float32 gave the wrong sign at {sign_errors[0]} of {sign_errors[1]} "
@@ -223,7 +224,7 @@ def _sample_and_mesh(method, evaluator, grid, watch, progress) -> _Meshed:
     with watch.stage("sample"):
         values = evaluator.grid(grid, tie=tie, progress=progress.update)
     meshing.check_outer_layer(values, grid)
-    near_values, near_index = meshing.near_surface_samples(values, grid)
+    near_values, near_index = meshing.near_surface_samples(values, grid.h)
     progress.stage("meshing")
     with watch.stage("mesh"):
         verts, faces = meshing.marching_cubes(values, grid)

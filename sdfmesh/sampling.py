@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .codegen import generate
+from .codegen import GeneratedSdf, generate
 from .errors import NonFiniteError
 from .kernels import read_kernel
 from .nodes import Node
@@ -37,12 +37,13 @@ class Grid:
 class Evaluator:
     """A scene compiled for one device and precision."""
 
-    def __init__(self, root: Node, precision: str = "float", runtime: Runtime | None = None):
+    def __init__(self, root: Node, precision: str = "float", runtime: Runtime | None = None,
+                 generated: GeneratedSdf | None = None):
         self.root = root
         self.runtime = runtime or default_runtime()
         self.double = precision == "double"
         self.dtype = np.float64 if self.double else np.float32
-        self.generated = generate(root)
+        self.generated = generated or generate(root)  # pass it to skip a second codegen
         self.program = self.runtime.build(self.generated.source + "\n" + read_kernel("sample.cl"),
                                           double=self.double)
         cl = self.runtime.cl

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import NothingToMesh
+from .meshing import near_surface_samples
 from .sampling import Evaluator, Grid
 
 BRICK = 32  # cells per brick edge: 0.6 ms of marching cubes each, ~144 KiB of samples
@@ -136,7 +137,9 @@ def mesh_band(evaluator: Evaluator, grid: Grid, lipschitz: float, tie: float,
             block = values[b, :extent[0], :extent[1], :extent[2]]
             if edge[first + b]:
                 _check_block_boundary(block, start, grid)
-            _keep_near(block, start, grid.h, rng, near_v, near_i, near_per_brick)
+            values_near, index_near = near_surface_samples(block, grid.h, near_per_brick, rng)
+            near_v.append(values_near)
+            near_i.append(index_near + start)
             if not (float(block.min()) < 0 < float(block.max())):
                 continue
             v, f, _, _ = measure.marching_cubes(block, 0.0, allow_degenerate=True)
@@ -157,18 +160,8 @@ def mesh_band(evaluator: Evaluator, grid: Grid, lipschitz: float, tie: float,
     total = time.perf_counter() - started
     return Band(verts=verts_all, faces=faces_all, bricks=len(starts), kept=len(kept),
                 meshed=meshed, samples=len(kept) * n ** 3,
-                near_values=np.concatenate(near_v) if near_v else np.zeros(0),
-                near_index=np.concatenate(near_i) if near_i else np.zeros((0, 3), np.int64),
+                near_values=np.concatenate(near_v), near_index=np.concatenate(near_i),
                 sample_seconds=sample_seconds, mesh_seconds=total - sample_seconds)
-
-
-def _keep_near(block, start, h, rng, near_v, near_i, limit):
-    near = np.flatnonzero(np.abs(block.ravel()) < 2 * h)
-    if len(near) > limit:
-        near = rng.choice(near, limit, replace=False)
-    if len(near):
-        near_v.append(block.ravel()[near].astype(np.float64))
-        near_i.append(np.stack(np.unravel_index(near, block.shape), axis=1) + start)
 
 
 def _weld(verts, faces, seam_rows, seam_keys):

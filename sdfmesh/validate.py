@@ -217,7 +217,7 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
 
     start, end = _half_edges(faces)
     edges = _edge_topology(start, end, nv)
-    volume, area, degenerate = _volume_and_areas(verts, faces)
+    volume, area, degenerate = volume_and_area(verts, faces)
     n_used = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=nv)))
     pinch = 0
     if edges.twin is not None:
@@ -243,7 +243,7 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
         manifold3d_triangles=m_tris, manifold3d_volume=m_vol, problems=problems)
 
 
-def _volume_and_areas(verts, faces, chunk: int = 1 << 20):
+def volume_and_area(verts, faces, chunk: int = 1 << 20):
     """Signed volume, total area and the number of zero-area triangles.
 
     In chunks of faces: the corner gathers and cross products of all faces at
