@@ -95,3 +95,53 @@ __kernel void sample_bricks(__global real *out, __global const real *P,
     vreal d = grid_sample(x, y, z, i, j, k0 + LANE_INDEX, P, tie, shift_x, shift_y, shift_z);
     store_lanes(out + (size_t)row * n + kb, d, n - kb);
 }
+
+// One brick of a grid, pruned: the brick is cut into sub-bricks of `sub` cells
+// (a multiple of LANES, so a work-item's 16 samples lie in one sub-brick along
+// k); a sub-brick with near[s] == 0 cannot hold surface (|f(centre)| exceeds L
+// times its half-diagonal), so its samples are not evaluated but take the SDF
+// at its centre, which has their sign.  Samples shared with a sub-brick that
+// may hold surface are evaluated, so every crossed grid edge sees the true
+// values: the mesh is the unpruned grid's, triangle for triangle.
+// Non-finite values are reported through bad (the lowest flat index).
+__kernel void sample_brick(__global real *out, __global const real *P,
+                           const int i0, const int j0, const int k0,
+                           const int ni, const int nj, const int nk, const int sub,
+                           const int si, const int sj, const int sk,
+                           __global const uchar *near, __global const real *centre_value,
+                           const real ox, const real oy, const real oz,
+                           const real h, const real tie,
+                           const real shift_x, const real shift_y, const real shift_z,
+                           __global int *bad) {
+    int row = get_global_id(0);         // li * nj + lj
+    int kb = get_global_id(1) * LANES;  // first local k of this block
+    if (row >= ni * nj) return;         // the launch is rounded up to whole work-groups
+    int li = row / nj, lj = row % nj;
+    int kend = min(kb + LANES, nk);
+    // The sub-bricks that hold any of these samples (a sample on a sub-brick face
+    // belongs to both sides).
+    int ia = clamp((li - 1) / sub, 0, si - 1), ib = clamp(li / sub, 0, si - 1);
+    int ja = clamp((lj - 1) / sub, 0, sj - 1), jb = clamp(lj / sub, 0, sj - 1);
+    int ka = clamp((kb - 1) / sub, 0, sk - 1), kc = clamp((kend - 1) / sub, 0, sk - 1);
+    if (li == 0) ia = 0;
+    if (lj == 0) ja = 0;
+    if (kb == 0) ka = 0;
+    int needed = 0;
+    for (int a = ia; a <= ib; a++)
+        for (int b = ja; b <= jb; b++)
+            for (int c = ka; c <= kc; c++)
+                needed |= near[(a * sj + b) * sk + c];
+    vreal d;
+    if (needed) {
+        int i = i0 + li, j = j0 + lj;
+        vreal x = (vreal)(ox + h * i);
+        vreal y = (vreal)(oy + h * j);
+        int16 k = k0 + kb + LANE_INDEX;
+        vreal z = oz + h * convert_vreal(k);
+        d = grid_sample(x, y, z, i, j, k, P, tie, shift_x, shift_y, shift_z);
+        if (any(isnan(d)) || any(isinf(d))) atomic_min(bad, row * nk + kb);
+    } else {
+        d = (vreal)(centre_value[(ib * sj + jb) * sk + clamp(kb / sub, 0, sk - 1)]);
+    }
+    store_lanes(out + (size_t)row * nk + kb, d, nk - kb);
+}

@@ -36,13 +36,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="grow the solid by D before meshing ('auto': 1.5 voxels), e.g. to join "
                         "the Sierpinski tetrahedron's point-touching pieces into one printable part")
     m.add_argument("--method", choices=("auto", "sparse", "dense"), default="auto",
-                   help="sparse: only bricks near the surface (the same mesh as dense, memory "
-                        "that grows with the surface); dense: the whole grid; auto (default): "
-                        "dense when most bricks hold surface and the grid fits")
-    m.add_argument("--check", choices=("full", "own"), default="full",
-                   help="full (default): sdfmesh's own counts and manifold3d; own: the counts "
-                        "alone (closed, manifold, pinches, genus), for meshes too large for "
-                        "manifold3d's memory")
+                   help="sparse (auto, the default): skip the parts of the grid that cannot hold "
+                        "surface; dense: sample all of it (the same mesh)")
+    m.add_argument("--mesher", choices=("flying-edges", "skimage"), default="flying-edges",
+                   help="marching cubes: VTK's Flying Edges on threads (default) or "
+                        "scikit-image's, the reference")
+    m.add_argument("--threads", type=int, help="threads for Flying Edges (default: one per core)")
+    m.add_argument("--check", choices=("full", "own", "strict"), default="full",
+                   help="full (default): the marching-cubes certificate and manifold3d's "
+                        "closedness check; own: the certificate alone; strict: also the general "
+                        "edge-sorting check and manifold3d's full Manifold() constructor")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
@@ -113,7 +116,7 @@ def cmd_mesh(args) -> int:
     result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
                         max_memory=budget, progress=progress, thicken=thicken,
                         remove_specks=args.remove_specks, method=args.method, project=args.project,
-                        use_manifold3d=args.check == "full")
+                        mesher=args.mesher, threads=args.threads, check=args.check)
     for warning in result.report["warnings"]:
         print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     check = result.check

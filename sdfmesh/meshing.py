@@ -88,12 +88,14 @@ def grid_bytes(grid: Grid, itemsize: int) -> int:
     return grid.samples * itemsize
 
 
-# Measured on Menger level 3 at 512 (12.8 M triangles): peak bytes per triangle
-# beyond the grid, for marching cubes, the checks and export in this process
-# (3.0 GiB with a 0.5 GiB grid), and for manifold3d's child process (2.76 GiB).
-BYTES_PER_TRIANGLE = 150
-BYTES_PER_TRIANGLE_MANIFOLD3D = 235
-MC_GRID_FACTOR = 1.3  # scikit-image's marching cubes works beside the grid
+# Peak bytes per triangle of streamed meshing, measured on Menger level 3 at 512
+# and 1024 (see README "Measurements"): the welded mesh (float32 vertices, int32
+# faces, about 18 bytes a triangle) with the certificate's per-brick parts and
+# the export's chunks in this process, and manifold3d's MeshGL.merge() in its
+# child (its own copy of the mesh and its edge tables).
+BYTES_PER_TRIANGLE = 40
+BYTES_PER_TRIANGLE_MANIFOLD3D = 75
+BRICK_COPIES = 4  # a brick's samples, Flying Edges' scratch and the NumPy temporaries
 
 
 def triangle_bytes(triangles: int, manifold3d: bool = True) -> int:
@@ -101,10 +103,28 @@ def triangle_bytes(triangles: int, manifold3d: bool = True) -> int:
     return int(per * triangles)
 
 
-def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0, manifold3d: bool = True) -> int:
-    """Peak memory of dense meshing: the grid, marching cubes' share of it, the mesh."""
-    return int((1 + MC_GRID_FACTOR) * grid_bytes(grid, itemsize)
-               + triangle_bytes(triangles, manifold3d)) + 64 * 2 ** 20
+def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0, manifold3d: bool = True,
+                        brick: int = 128) -> int:
+    """Peak memory of streamed meshing: one brick of samples and its scratch, and the mesh."""
+    cells = min(brick, max(grid.shape) - 1)
+    return int(BRICK_COPIES * (cells + 1) ** 3 * itemsize + triangle_bytes(triangles, manifold3d)
+               + 64 * 2 ** 20)
+
+
+def check_stream_memory(grid: Grid, brick: int, itemsize: int, budget: int, triangles: int = 0,
+                        judge: bool = True) -> int:
+    """Refuse, before anything is allocated, a mesh that would not fit the budget."""
+    need = estimate_peak_bytes(grid, itemsize, triangles, judge, brick)
+    if need > budget:
+        side = max(grid.shape) - 1
+        fit = int(side * (budget / need) ** 0.5)  # triangles grow with resolution^2
+        raise UsageError(
+            f"resolution {side} needs about {format_bytes(need)} for an estimated "
+            f"{triangles:,} triangles, more than the memory budget of {format_bytes(budget)}; "
+            f"use --resolution {fit} or less, or raise --max-memory"
+            + ("" if not judge else " (or --check own, without manifold3d's "
+               f"{BYTES_PER_TRIANGLE_MANIFOLD3D} bytes per triangle)"))
+    return need
 
 
 def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
@@ -147,19 +167,6 @@ def format_bytes(n: float) -> str:
             return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
         n /= 1024
     return f"{n:.1f} TiB"
-
-
-def check_memory(grid: Grid, itemsize: int, budget: int, triangles: int = 0,
-                 manifold3d: bool = True):
-    need = estimate_peak_bytes(grid, itemsize, triangles, manifold3d)
-    if need > budget:
-        side = max(grid.shape) - 1
-        fit = int(side * (budget / need) ** (1 / 3))
-        raise UsageError(
-            f"resolution {side} needs about {format_bytes(need)} ({grid.shape[0]}x{grid.shape[1]}x"
-            f"{grid.shape[2]} samples), more than the memory budget of {format_bytes(budget)}; "
-            f"use --resolution {fit} or less, or raise --max-memory")
-    return need
 
 
 def parse_bytes(text: str) -> int:
@@ -270,20 +277,6 @@ def float32_sign_errors(evaluator_double, near_values: np.ndarray, near_index: n
         shifted = evaluator_double.points(positions[tied] + np.asarray(TIE_SHIFT) * grid.h)
         exact[tied] = np.where(shifted < 0, -1.0, 1.0)
     return int(np.sum((near_values < 0) != (exact < 0))), int(len(near_values))
-
-
-# Narrow-band meshing keeps every brick's piece until they are joined and welded:
-# measured on Menger level 3 at 1024 (51.6 M triangles, 14.2 GiB with own checks
-# only), about 140 bytes per triangle beyond the dense path's.
-SPARSE_EXTRA_BYTES_PER_TRIANGLE = 140
-
-
-def estimate_sparse_peak_bytes(triangles: int, manifold3d: bool = True) -> int:
-    """Narrow-band meshing holds no grid: the mesh and its pieces, one batch of bricks."""
-    from .sparse import BATCH_BYTES
-
-    mesh = triangle_bytes(triangles, manifold3d) + SPARSE_EXTRA_BYTES_PER_TRIANGLE * triangles
-    return int(mesh) + 2 * BATCH_BYTES + 64 * 2 ** 20
 
 
 def project_vertices(evaluate, verts: np.ndarray, h: float, steps: int = 3):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import codegen, meshing, sparse
+from . import bricks, codegen, meshers, meshing, stream
 from .errors import UsageError, ValidationError
 from .export import write_mesh
 from .nodes import Node, Offset
@@ -79,39 +79,43 @@ class _Stopwatch:
         return self.timings
 
 
-@dataclass
-class _Meshed:
-    """What sampling and marching cubes hand on: the mesh and the samples near it."""
-
-    verts: np.ndarray
-    faces: np.ndarray
-    near_values: np.ndarray
-    near_index: np.ndarray
-    band: sparse.Band | None
+CHECKS = ("full", "own", "strict")
 
 
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
                max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
                progress: Progress = QUIET, use_manifold3d: bool = True,
                thicken: float | str | None = None, remove_specks: bool = False,
-               method: str = "auto", project: bool = False) -> MeshResult:
+               method: str = "auto", project: bool = False, mesher: str = "flying-edges",
+               threads: int | None = None, check: str | None = None,
+               brick: int = bricks.BRICK) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
-    method: "sparse" samples and meshes only the bricks near the surface (the same
-    triangles as "dense", with memory that grows with the surface); "dense" fills
-    the whole grid; "auto" (the default) takes dense when most bricks hold surface
-    (a Menger sponge: nothing to skip, and one large marching-cubes call is faster
-    than thousands of small ones) and the grid fits the budget, else sparse.
-    project: move each vertex onto f = 0 along the gradient (at most a voxel).
-    thicken: grow the solid by this distance before meshing ("auto": 1.5 voxels),
-    so that parts touching at single points (the Sierpinski tetrahedron's) join
-    into one printable solid.  remove_specks: drop parts smaller than 2 voxels of
-    volume, which sampling leaves at sharp tips; they are counted either way.
+    The grid is meshed in bricks of `brick` cells, streamed (only one brick of
+    samples exists at a time) and welded by grid edge.  method: "sparse" (or
+    "auto", the default) skips sub-bricks that cannot hold surface; "dense"
+    samples every one (the same mesh).  mesher: "flying-edges" (VTK, on
+    `threads` threads, default one per core) or "skimage", the reference.
+    check: "full" (default) is the marching-cubes certificate and manifold3d's
+    MeshGL.merge() (closedness); "own" the certificate alone; "strict" adds the
+    general sort-based check and manifold3d's Manifold() constructor, which must
+    agree.  project: move each vertex onto f = 0 along the gradient (at most a
+    voxel).  thicken: grow the solid by this distance before meshing ("auto":
+    1.5 voxels), so that parts touching at single points (the Sierpinski
+    tetrahedron's) join into one printable solid.  remove_specks: drop parts
+    smaller than 2 voxels of volume, which sampling leaves at sharp tips; they
+    are counted either way.
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
     if method not in ("auto", "sparse", "dense"):
         raise UsageError(f"--method: must be auto, sparse or dense, got {method!r}")
+    check = check or ("full" if use_manifold3d else "own")
+    if check not in CHECKS:
+        raise UsageError(f"--check: must be one of {', '.join(CHECKS)}, got {check!r}")
+    meshers.check_mesher(mesher)
+    if threads is not None and threads < 1:
+        raise UsageError(f"--threads: must be >= 1, got {threads}")
     precision = precision or scene.mesh.precision
     resolution = resolution or scene.mesh.resolution
     lo, hi = scene_bounds(scene)
@@ -120,19 +124,27 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
-    if method == "dense":
-        meshing.check_memory(grid, itemsize, budget)  # the grid alone, before anything is built
+    brick = min(brick, max(grid.shape) - 1)
+    meshing.check_stream_memory(grid, brick, itemsize, budget)  # before anything is built
 
     with watch.stage("codegen"):
         generated = codegen.generate(root)
     with watch.stage("build"):
         runtime = default_runtime()
         evaluator = Evaluator(root, precision=precision, runtime=runtime, generated=generated)
+        worker = bricks.BrickMesher(evaluator, mesher=mesher, keep_parts=True)
     with watch.stage("plan"):
         triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
-        chosen, estimate = _plan_method(method, evaluator, grid, itemsize, budget, triangles,
-                                        resolution, use_manifold3d)
-    meshed = _sample_and_mesh(chosen, evaluator, grid, watch, progress)
+        estimate = meshing.check_stream_memory(grid, brick, itemsize, budget, triangles,
+                                               judge=check != "own")
+    meshers.set_threads(threads)
+    lipschitz = np.inf if method == "dense" else root.lipschitz()
+    plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
+                             tie=meshing.TIE_FRACTION * grid.h)
+    progress.stage("meshing")
+    streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles, progress=progress.update)
+    for stage_name, seconds in streamed.timings.items():
+        watch.timings[stage_name] = seconds
 
     warnings = _feature_warnings(root, grid, resolution)
     sign_errors = (0, 0)
@@ -140,21 +152,19 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         with watch.stage("precision_check"):
             sign_errors = meshing.float32_sign_errors(
                 Evaluator(root, precision="double", runtime=runtime, generated=generated),
-                meshed.near_values,
-                meshed.near_index, grid)
+                streamed.near_values, streamed.near_index, grid)
         if sign_errors[0]:
             warnings.append(f"float32 gave the wrong sign at {sign_errors[0]} of {sign_errors[1]} "
                             "samples checked near the surface; use --precision double")
 
     speck_volume = 2 * grid.h ** 3
     with watch.stage("clean"):
-        verts, faces, specks_removed, flipped = _clean(meshed, evaluator, grid, speck_volume,
-                                                       remove_specks, project, warnings)
+        verts, faces, topology, specks_removed, flipped = _clean(
+            streamed, evaluator, grid, speck_volume, remove_specks, project, warnings)
     progress.stage("checking")
     with watch.stage("validate"):
-        check = check_mesh(verts, faces, use_manifold3d=use_manifold3d)
-        volumes = (meshing.component_volumes(verts, faces) if check.components > 1
-                   else np.array([check.volume]))
+        mesh_check, volumes = _validate(verts, faces, topology, worker.certifier, (lo + hi) / 2,
+                                        check)
         vertex_error = (np.abs(evaluator.points(verts)) / root.lipschitz() / grid.h if len(verts)
                         else np.zeros(1))
     specks = int(np.sum(volumes < speck_volume))
@@ -162,18 +172,20 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         warnings.append(f"{specks} tiny parts (under 2 voxels of volume) from sampling sharp tips; "
                         "--remove-specks drops them")
     progress.done()
-    band = meshed.band
     report = {
-        **check.as_dict(),
+        **mesh_check.as_dict(),
         "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None,
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
-        "method": chosen,
+        "method": "dense" if method == "dense" else "sparse",
         "method_requested": method,
+        "mesher": mesher,
+        "threads": meshers.threads_in_use(),
+        "check_level": check,
         "projected": project,
         "flipped_by_projection": flipped,
-        "bricks": None if band is None else {"total": band.bricks, "sampled": band.kept,
-                                             "meshed": band.meshed, "cells": sparse.BRICK},
+        "bricks": {"total": streamed.bricks, "sampled": streamed.bricks_sampled,
+                   "meshed": streamed.bricks_meshed, "cells": brick, "sub_cells": plan_.sub},
         "grid_shape": list(grid.shape),
         "voxel_size": grid.h,
         "lipschitz": root.lipschitz(),
@@ -197,85 +209,66 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "scene": scene.source,
         "tree": scene.root.to_dict(),
     }
-    return MeshResult(verts, faces, check, grid, report)
+    return MeshResult(verts, faces, mesh_check, grid, report)
 
 
-def _plan_method(method, evaluator, grid, itemsize, budget, triangles, resolution, manifold3d):
-    """The method to use and its memory estimate; refuses what cannot fit, before allocating."""
-    if method == "auto":
-        _check_sparse_memory(triangles, budget, resolution, manifold3d)  # the leaner must fit
-        method = _choose_method(evaluator, grid, evaluator.root.lipschitz(), itemsize, budget,
-                                triangles, manifold3d)
-    if method == "dense":
-        return method, meshing.check_memory(grid, itemsize, budget, triangles, manifold3d)
-    return method, _check_sparse_memory(triangles, budget, resolution, manifold3d)
+def _validate(verts, faces, topology, certifier, centre, check):
+    """The mesh's check and the volume of each part (largest first).
+
+    manifold3d runs in a forked child beside the certificate's geometry pass.
+    Without a certificate (clean-up changed the parts) the general check runs.
+    """
+    from .validate import _Manifold3dJob, check_certified
+
+    if topology is None:
+        general = check_mesh(verts, faces, use_manifold3d=check != "own")
+        return general, meshing.component_volumes(verts, faces)
+    judge = None
+    if check != "own" and len(faces):
+        judge = _Manifold3dJob(verts, faces, how="construct" if check == "strict" else "merge")
+    geometry = certifier.geometry(verts, faces, centre)
+    reference = check_mesh(verts, faces, use_manifold3d=False) if check == "strict" else None
+    result = check_certified(topology, geometry, judge, reference)
+    volumes = np.array([result.volume])
+    if topology.components > 1 and topology.triangle_part is not None:
+        volumes = _part_volumes(verts, faces, topology.triangle_part, topology.components, centre)
+    return result, volumes
 
 
-def _sample_and_mesh(method, evaluator, grid, watch, progress) -> _Meshed:
-    tie = meshing.TIE_FRACTION * grid.h
-    if method == "sparse":
-        progress.stage("meshing")
-        band = sparse.mesh_band(evaluator, grid, evaluator.root.lipschitz(), tie,
-                                progress=progress.update)
-        watch.timings["sample"], watch.timings["mesh"] = band.sample_seconds, band.mesh_seconds
-        return _Meshed(grid.origin + grid.h * band.verts, band.faces, band.near_values,
-                       band.near_index, band)
-    progress.stage("sampling")
-    with watch.stage("sample"):
-        values = evaluator.grid(grid, tie=tie, progress=progress.update)
-    meshing.check_outer_layer(values, grid)
-    near_values, near_index = meshing.near_surface_samples(values, grid.h)
-    progress.stage("meshing")
-    with watch.stage("mesh"):
-        verts, faces = meshing.marching_cubes(values, grid)
-    return _Meshed(verts, faces, near_values, near_index, None)
+def _part_volumes(verts, faces, part, parts, centre, chunk=1 << 20):
+    volumes = np.zeros(parts)
+    for s in range(0, len(faces), chunk):
+        f = faces[s:s + chunk]
+        a, b, c = (verts[f[:, i]].astype(np.float64) - centre for i in range(3))
+        volumes += np.bincount(part[s:s + chunk], weights=np.einsum(
+            "ij,ij->i", a, np.cross(b - a, c - a)) / 6.0, minlength=parts)
+    return np.sort(volumes)[::-1]
 
 
-def _clean(meshed, evaluator, grid, speck_volume, remove_specks, project, warnings):
-    """Optional clean-up: drop specks, project onto the surface.  Returns the mesh, the
+def _clean(streamed, evaluator, grid, speck_volume, remove_specks, project, warnings):
+    """Optional clean-up: drop specks, project onto the surface.  Returns the mesh, its
+    certificate (None when parts were removed: the general check takes over), the
     number of parts removed and the number of triangles projection turned over."""
-    verts, faces = meshed.verts, meshed.faces
+    verts, faces, topology = streamed.verts, streamed.faces, streamed.topology
     removed = 0
     if remove_specks:
         verts, faces, removed = meshing.remove_small_parts(verts, faces, speck_volume)
+        if removed:
+            topology = None
     flipped = None
     if project:
         before = _face_normals(verts, faces)
-        verts = meshing.project_vertices(evaluator.points, verts, grid.h)
+        verts = meshing.project_vertices(evaluator.points, verts, grid.h).astype(np.float32)
         flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
         if flipped:
             warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
                             "gradient is undefined); the mesh checks below count what that broke")
-    return verts, faces, removed, flipped
-
-
-AUTO_DENSE_FRACTION = 0.6  # above this share of bricks near the surface, dense is faster
-
-
-def _choose_method(evaluator, grid, lipschitz, itemsize, budget, triangles, manifold3d) -> str:
-    starts = sparse.brick_starts(grid)
-    keep, _ = sparse.near_surface(evaluator, grid, starts, sparse.BRICK, lipschitz,
-                                  meshing.TIE_FRACTION * grid.h)
-    dense_fits = meshing.estimate_peak_bytes(grid, itemsize, triangles, manifold3d) <= budget
-    return "dense" if keep.mean() > AUTO_DENSE_FRACTION and dense_fits else "sparse"
+    return verts, faces, topology, removed, flipped
 
 
 def _face_normals(verts, faces):
-    a = verts[faces[:, 0]]
+    a = verts[faces[:, 0]].astype(np.float64)
     return np.cross(verts[faces[:, 1]] - a, verts[faces[:, 2]] - a)
-
-
-def _check_sparse_memory(triangles: int, budget: int, resolution: int, manifold3d: bool) -> int:
-    need = meshing.estimate_sparse_peak_bytes(triangles, manifold3d)
-    if need > budget:
-        fit = int(resolution * (budget / need) ** 0.5)  # triangles grow with resolution^2
-        raise UsageError(
-            f"resolution {resolution} needs about {meshing.format_bytes(need)} for an estimated "
-            f"{triangles:,} triangles, more than the memory budget of "
-            f"{meshing.format_bytes(budget)}; use --resolution {fit} or less, or raise --max-memory"
-            + ("" if not manifold3d else " (or --check own, without manifold3d's 235 bytes "
-               "per triangle)"))
-    return need
 
 
 def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Node, float]:

@@ -34,6 +34,7 @@ class MeshCheck:
     manifold3d_triangles: int | None
     manifold3d_volume: float | None
     problems: list[str] = field(default_factory=list)
+    checks: list[str] = field(default_factory=list)  # the checks that ran, by name
 
     @property
     def watertight(self) -> bool:
@@ -141,37 +142,50 @@ def _components(adjacency, symmetric: bool, n_used: int) -> int:
     return int(count - (adjacency.shape[0] - n_used))
 
 
-def _manifold3d(verts, faces, with_memory=False):
+def _manifold3d(verts, faces, with_memory=False, how="construct"):
+    """manifold3d's verdict: (status, triangles, volume[, private bytes]).
+
+    how="construct" builds a Manifold (status, triangle count and volume, the
+    strict check); how="merge" asks MeshGL.merge() whether any open edge is left
+    to close, the cheapest call that proves a mesh closed (no triangle count or
+    volume then).
+    """
     import manifold3d
 
+    tri = np.ascontiguousarray(faces)
+    tri = tri.view(np.uint32) if tri.dtype == np.int32 else tri.astype(np.uint32)
     mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(verts, dtype=np.float32),
-                           tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
-    solid = manifold3d.Manifold(mesh)
-    status = solid.status()
-    name = getattr(status, "name", str(status)).split(".")[-1]
-    result = (name, solid.num_tri(), solid.volume())
+                           tri_verts=tri)
+    if how == "merge":
+        result = ("NoError" if not mesh.merge() else "OpenEdges", None, None)
+    else:
+        solid = manifold3d.Manifold(mesh)
+        status = solid.status()
+        name = getattr(status, "name", str(status)).split(".")[-1]
+        result = (name, solid.num_tri(), solid.volume())
     return (*result, private_bytes()) if with_memory else result  # measured while it is alive
 
 
 class _Manifold3dJob:
-    """manifold3d in a forked child process, so it runs beside the NumPy checks.
+    """manifold3d in a forked child process, so it runs beside the other work.
 
-    manifold3d holds the GIL for its whole (long) constructor, so a thread would
-    not overlap; a forked child shares the arrays copy-on-write and uses the
-    second core.  Where fork is unavailable it runs in this process.
+    manifold3d holds the GIL for its whole (long) call, so a thread would not
+    overlap; a forked child shares the arrays copy-on-write and uses the second
+    core.  Where fork is unavailable it runs in this process.
     """
 
-    def __init__(self, verts, faces):
+    def __init__(self, verts, faces, how="construct"):
         import multiprocessing as mp
 
         self._result = None
         try:
             ctx = mp.get_context("fork")
         except ValueError:
-            self._result = _manifold3d(verts, faces)
+            self._result = _manifold3d(verts, faces, how=how)
             return
         self._recv, send = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_manifold3d_child, args=(verts, faces, send), daemon=True)
+        self._proc = ctx.Process(target=_manifold3d_child, args=(verts, faces, send, how),
+                                 daemon=True)
         self._proc.start()
         send.close()
 
@@ -186,9 +200,9 @@ class _Manifold3dJob:
         return tuple(self._result)
 
 
-def _manifold3d_child(verts, faces, send):
+def _manifold3d_child(verts, faces, send, how):
     try:
-        send.send(_manifold3d(verts, faces, with_memory=True))
+        send.send(_manifold3d(verts, faces, with_memory=True, how=how))
     except Exception as e:  # report, never hang the parent
         send.send((f"error: {e}", None, None, 0))
 
@@ -240,7 +254,8 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
         misoriented_edges=edges.misoriented, pinch_vertices=pinch,
         degenerate_triangles=degenerate, components=components, euler_characteristic=chi,
         genus=genus, volume=volume, area=area, manifold3d_status=status,
-        manifold3d_triangles=m_tris, manifold3d_volume=m_vol, problems=problems)
+        manifold3d_triangles=m_tris, manifold3d_volume=m_vol, problems=problems,
+        checks=["edge counts (sort-based)"] + (["manifold3d Manifold()"] if job else []))
 
 
 def volume_and_area(verts, faces, chunk: int = 1 << 20):
@@ -284,8 +299,55 @@ def _problems(edges, pinch, degenerate, closed_manifold, volume) -> list[str]:
 def _manifold3d_problems(status, m_tris, m_vol, triangles, volume) -> list[str]:
     if status != "NoError":
         return [f"manifold3d rejects the mesh: {status}"]
+    if m_tris is None:  # merge(): closedness only
+        return []
     if m_tris != triangles:
         return [f"manifold3d kept {m_tris} of {triangles} triangles"]
     if abs(m_vol - volume) > 1e-4 * max(abs(volume), 1e-12):
         return [f"manifold3d's volume {m_vol:.6g} differs from {volume:.6g}"]
     return []
+
+
+def check_certified(topology, geometry: tuple[float, float, int], manifold3d=None,
+                    reference: MeshCheck | None = None) -> MeshCheck:
+    """A MeshCheck from the marching-cubes certificate (sdfmesh/certify.py).
+
+    geometry: (volume, area, zero-area triangles) of the final vertices.
+    manifold3d: a started _Manifold3dJob (merge or construct), or None.
+    reference: the general sort-based check of the same mesh (--check strict),
+    which must agree with the certificate.
+    """
+    volume, area, degenerate = geometry
+    errors = topology.errors
+    problems = list(topology.problems)
+    if degenerate:
+        problems.append(f"{degenerate} zero-area triangles")
+    closed = not topology.problems
+    if closed and volume <= 0:
+        problems.append(f"the volume is {volume:.6g}: faces point inward")
+    checks = ["marching-cubes certificate"]
+    status, m_tris, m_vol = "skipped", None, None
+    if manifold3d is not None:
+        status, m_tris, m_vol = manifold3d.result()
+        problems += _manifold3d_problems(status, m_tris, m_vol, topology.triangles, volume)
+        checks.append("manifold3d MeshGL.merge()" if m_tris is None else "manifold3d Manifold()")
+    if reference is not None:
+        checks += reference.checks
+        same = (reference.genus == (topology.genus if closed else None)
+                and reference.components == topology.components and reference.manifold == (
+                    closed and not degenerate and volume > 0))
+        if not same:
+            problems.append("the certificate and the general check disagree: certificate genus "
+                            f"{topology.genus}, {topology.components} parts; general check genus "
+                            f"{reference.genus}, {reference.components} parts")
+        problems += [p for p in reference.problems if p not in problems]
+    return MeshCheck(
+        triangles=topology.triangles, vertices=topology.vertices,
+        edges=3 * topology.triangles // 2 if closed else -1,
+        boundary_edges=errors["boundary_edges"], nonmanifold_edges=errors["nonmanifold_edges"],
+        misoriented_edges=errors["duplicated_edges"],
+        pinch_vertices=errors["face_slots"] + errors["cell_cycles"],
+        degenerate_triangles=degenerate, components=topology.components,
+        euler_characteristic=topology.euler_characteristic, genus=topology.genus if closed else None,
+        volume=volume, area=area, manifold3d_status=status, manifold3d_triangles=m_tris,
+        manifold3d_volume=m_vol, problems=problems, checks=checks)

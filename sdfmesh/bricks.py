@@ -1,0 +1,244 @@
+"""The unit of meshing work: one brick of the grid, sampled, meshed and certified.
+
+A brick is a box of cells; neighbouring bricks share one layer of samples, so a
+vertex on the face between two bricks is computed by both, on the same grid
+edge, from the same two samples, and the two copies weld by their grid edge's
+key (integer equality, no distance tolerance).  `mesh_brick(compiled, plan,
+index)` needs nothing but the scene's compiled kernels, the plan and the brick
+index, and returns everything the whole mesh needs from that brick: vertices
+keyed by global grid edge, triangles, the brick's certificate and its seam
+half-edges.  One process streams bricks through it (sdfmesh/stream.py); a
+cluster can map it over workers unchanged.
+
+Inside a brick, sub-bricks of SUB cells that cannot hold surface (Lipschitz:
+|f(centre)| > L * half-diagonal) are not evaluated (kernels/sample.cl,
+sample_brick), and a brick with no sub-brick near the surface is skipped whole.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import certify, meshers
+from .errors import NonFiniteError, NothingToMesh
+from .sampling import LANES, TIE_SHIFT, Evaluator, Grid
+
+BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
+SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
+NEAR_SAMPLES = 4096  # samples near the surface kept per brick, for the float32 sign check
+
+
+@dataclass(frozen=True)
+class BrickPlan:
+    """The grid cut into bricks of `cells` cells, pruned in sub-bricks of `sub`."""
+
+    grid: Grid
+    cells: int = BRICK
+    sub: int = SUB
+    lipschitz: float = 1.0
+    tie: float = 0.0
+
+    def __post_init__(self):
+        if self.sub % LANES or self.sub < LANES:
+            raise ValueError(f"sub-bricks must be a multiple of {LANES} cells, got {self.sub}")
+        if not 1 <= self.cells <= certify.MAX_BRICK_CELLS:
+            raise ValueError(f"bricks must have 1 to {certify.MAX_BRICK_CELLS} cells, got {self.cells}")
+
+    @property
+    def counts(self) -> tuple[int, int, int]:
+        return tuple(-(-(s - 1) // self.cells) for s in self.grid.shape)
+
+    def __len__(self) -> int:
+        return int(np.prod(self.counts))
+
+    def start(self, index: int) -> np.ndarray:
+        """Grid index of the brick's first sample."""
+        return np.array(np.unravel_index(index, self.counts)) * self.cells
+
+    def samples(self, index: int) -> np.ndarray:
+        """Samples along each axis: cells + 1, fewer at the grid's far end."""
+        return np.minimum(self.cells + 1, np.asarray(self.grid.shape) - self.start(index))
+
+
+@dataclass
+class BrickMesh:
+    """What one brick gives the whole mesh."""
+
+    index: int
+    verts: np.ndarray  # (V, 3) float32, scene units
+    keys: np.ndarray  # (V,) int64 global grid-edge key of each vertex
+    on_seam: np.ndarray  # (V,) bool: on the brick's outer faces (shared with a neighbour)
+    faces: np.ndarray  # (F, 3) int32, indices into verts
+    topology: certify.BrickTopology | None
+    seam_keys: tuple[np.ndarray, np.ndarray]  # global keys of the seam half-edges' ends
+    near_values: np.ndarray  # a few samples near the surface and their grid indices,
+    near_index: np.ndarray  # for the float32 sign check
+    evaluated: int = 0  # SDF evaluations
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def global_keys(node: np.ndarray, axis: np.ndarray, shape) -> np.ndarray:
+    """((i * ny + j) * nz + k) * 3 + axis, for global grid nodes."""
+    _, ny, nz = shape
+    node = node.astype(np.int64)
+    return ((node[:, 0] * ny + node[:, 1]) * nz + node[:, 2]) * 3 + axis
+
+
+class BrickSampler:
+    """Samples one brick with pruning, on the evaluator's device."""
+
+    def __init__(self, evaluator: Evaluator):
+        self.evaluator = evaluator
+        self._kernel = evaluator.runtime.cl.Kernel(evaluator.program, "sample_brick")
+
+    def near(self, plan: BrickPlan, index: int) -> tuple[np.ndarray, np.ndarray, tuple]:
+        """Which sub-bricks may hold surface, and the SDF at their centres."""
+        grid, sub = plan.grid, plan.sub
+        start, samples = plan.start(index), plan.samples(index)
+        counts = tuple(int(c) for c in -(-(samples - 1) // sub))
+        first = np.indices(counts).reshape(3, -1).T * sub
+        last = np.minimum(first + sub, samples - 1)
+        centres = grid.origin + grid.h * (start + (first + last) / 2.0)
+        half_diagonal = 0.5 * grid.h * np.linalg.norm(last - first, axis=1)
+        d = self.evaluator.points(centres)
+        # Room for float32 rounding of the centre value and for the tie rule.
+        margin = 2 * plan.tie + 1e-5 * (np.abs(d) + np.linalg.norm(centres, axis=1) + grid.h)
+        near = np.abs(d) <= plan.lipschitz * half_diagonal + margin
+        return near, d, counts
+
+    def sample(self, plan: BrickPlan, index: int, near, centre_values, counts) -> np.ndarray:
+        ev = self.evaluator
+        cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
+        grid = plan.grid
+        start, samples = plan.start(index), plan.samples(index)
+        ni, nj, nk = (int(s) for s in samples)
+        out = np.empty((ni, nj, nk), dtype=ev.dtype)
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        near_b = cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(near, dtype=np.uint8))
+        centre_b = cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(centre_values, dtype=ev.dtype))
+        bad = np.array([np.iinfo(np.int32).max], dtype=np.int32)
+        bad_b = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=bad)
+        out_b = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)  # not USE_HOST_PTR: see grid()
+        real = ev.dtype
+        self._kernel.set_args(
+            out_b, ev._params, *(np.int32(s) for s in start), np.int32(ni), np.int32(nj), np.int32(nk),
+            np.int32(plan.sub), *(np.int32(c) for c in counts), near_b, centre_b,
+            *(real(v) for v in grid.origin), real(grid.h), real(plan.tie),
+            *(real(c * grid.h) for c in TIE_SHIFT), bad_b)
+        from .runtime import launch
+
+        rows = -(-ni * nj // 16) * 16  # whole work-groups: an odd row count would give groups of 1
+        launch(queue, self._kernel, (rows, -(-nk // LANES)))
+        cl.enqueue_copy(queue, out, out_b)
+        cl.enqueue_copy(queue, bad, bad_b)
+        if bad[0] != np.iinfo(np.int32).max:
+            _report_non_finite(out, start, grid)
+        ev.evaluations += int(near.sum()) * plan.sub ** 3
+        return out
+
+
+def _report_non_finite(block, start, grid):
+    bad = np.argwhere(~np.isfinite(block))[0]
+    index = tuple(int(v) for v in start + bad)
+    pos = grid.position(index)
+    raise NonFiniteError(
+        f"the SDF is {block[tuple(bad)]} at grid sample {index}, position "
+        f"({pos[0]:.6g}, {pos[1]:.6g}, {pos[2]:.6g}); nothing was meshed")
+
+
+def _check_grid_boundary(block, start, grid):
+    """Samples on the grid's outer faces must be outside, or the mesh would be open."""
+    last = np.asarray(grid.shape) - 1
+    for axis in range(3):
+        sides = []
+        if start[axis] == 0:
+            sides.append(np.take(block, 0, axis=axis))
+        if start[axis] + block.shape[axis] - 1 == last[axis]:
+            sides.append(np.take(block, -1, axis=axis))
+        if any(float(s.min()) <= 0 for s in sides):
+            raise NothingToMesh("the surface reaches the edge of the grid, so the mesh would be "
+                                "open; the scene's bounds are too small for it (give larger "
+                                "[mesh] bounds)")
+
+
+class BrickMesher:
+    """Everything one process needs to mesh bricks: sampler, mesher, certificate kernels."""
+
+    def __init__(self, evaluator: Evaluator, mesher: str = "flying-edges", certify_bricks=True,
+                 keep_parts: bool = False):
+        self.sampler = BrickSampler(evaluator)
+        self.mesher = meshers.check_mesher(mesher)
+        self.certifier = certify.Certifier(evaluator.runtime) if certify_bricks else None
+        self.keep_parts = keep_parts
+        self.rng = np.random.default_rng(0)
+
+    def __call__(self, plan: BrickPlan, index: int) -> BrickMesh | None:
+        return mesh_brick(self, plan, index)
+
+
+def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
+    """Sample, mesh and certify one brick; None when it holds no surface."""
+    timings = {}
+    clock = time.perf_counter()
+    grid = plan.grid
+    start = plan.start(index)
+    near, centre_values, counts = worker.sampler.near(plan, index)
+    touches_edge = bool(np.any(start == 0) or np.any(start + plan.samples(index) == grid.shape))
+    if not near.any():
+        if touches_edge and np.any(centre_values < 0):
+            raise NothingToMesh("the surface reaches the edge of the grid, so the mesh would be "
+                                "open; the scene's bounds are too small for it (give larger "
+                                "[mesh] bounds)")
+        return None
+    block = worker.sampler.sample(plan, index, near, centre_values, counts)
+    timings["sample"] = time.perf_counter() - clock
+    if touches_edge:
+        _check_grid_boundary(block, start, grid)
+    near_values, near_index = _near_samples(block, grid.h, worker.rng)
+    if not (float(block.min()) < 0 < float(block.max())):
+        return None
+
+    clock = time.perf_counter()
+    local, faces = meshers.mesh_block(block, worker.mesher)
+    del block
+    node, axis = meshers.edge_of_vertex(local)
+    if worker.mesher != "flying-edges":  # Flying Edges welds its own output
+        node, axis, local, faces = meshers.weld_by_edge(node, axis, local, faces)
+    cells = plan.samples(index) - 1
+    on_seam = _on_brick_faces(node, axis, cells)
+    keys = global_keys(node + start, axis, grid.shape)
+    verts = (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+    timings["mesh"] = time.perf_counter() - clock
+
+    topology, seam_keys = None, (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if worker.certifier is not None:
+        clock = time.perf_counter()
+        topology = worker.certifier.brick(certify.pack_keys(node, axis), faces, cells,
+                                          parts_per_triangle=worker.keep_parts)
+        seam_keys = (keys[topology.seam_from], keys[topology.seam_to])
+        timings["certify"] = time.perf_counter() - clock
+    return BrickMesh(index=index, verts=verts, keys=keys, on_seam=on_seam, faces=faces,
+                     topology=topology, seam_keys=seam_keys, near_values=near_values,
+                     near_index=near_index + start, evaluated=0, timings=timings)
+
+
+def _on_brick_faces(node, axis, cells) -> np.ndarray:
+    """Vertices on the brick's outer faces: their edge lies in a face plane of the brick."""
+    seam = np.zeros(len(node), dtype=bool)
+    for d in range(3):
+        in_plane = axis != d
+        seam |= in_plane & ((node[:, d] == 0) | (node[:, d] == cells[d]))
+    return seam
+
+
+def _near_samples(block, h, rng, count=NEAR_SAMPLES):
+    """A random few samples within 2 voxels of the surface, with their indices in the block."""
+    flat = block.ravel()
+    picks = rng.integers(0, len(flat), size=min(len(flat), 16 * count))
+    values = flat[picks]
+    near = np.abs(values) < 2 * h
+    picks = picks[near][:count]
+    return flat[picks].astype(np.float64), np.stack(np.unravel_index(picks, block.shape), axis=1)

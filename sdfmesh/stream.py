@@ -1,0 +1,135 @@
+"""Streamed meshing: bricks one after another, welded by grid edge as they arrive.
+
+Only one brick of samples exists at a time; the mesh grows in place.  A vertex
+on a face between bricks is met twice, and the second time its global grid-edge
+key is found among the seam vertices already seen (a sorted array of keys, not
+a distance search).  The brick certificates are joined at the end
+(certify.combine).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import certify
+from .bricks import BrickMesh, BrickPlan
+from .errors import NothingToMesh
+
+
+class _Growing:
+    """An array that grows by doubling along its first axis (amortised appends)."""
+
+    def __init__(self, width: int, dtype, capacity: int = 1 << 16):
+        self.data = np.empty((max(capacity, 1), width), dtype=dtype)
+        self.size = 0
+
+    def append(self, rows: np.ndarray):
+        need = self.size + len(rows)
+        if need > len(self.data):
+            grown = np.empty((max(need, 2 * len(self.data)), self.data.shape[1]), self.data.dtype)
+            grown[:self.size] = self.data[:self.size]
+            self.data = grown
+        self.data[self.size:need] = rows
+        self.size = need
+
+    def result(self) -> np.ndarray:
+        """The rows: a view, so that no second copy of the mesh is ever made."""
+        return self.data[:self.size]
+
+
+class _SeamRegistry:
+    """Global ids of the seam vertices met so far, looked up by grid-edge key."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, dtype=np.int64)
+        self.ids = np.zeros(0, dtype=np.int64)
+
+    def lookup(self, keys: np.ndarray) -> np.ndarray:
+        """Global id of each key, or -1 when it has not been seen."""
+        if not len(self.keys):
+            return np.full(len(keys), -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return np.where(self.keys[pos] == keys, self.ids[pos], -1)
+
+    def add(self, keys: np.ndarray, ids: np.ndarray):
+        order = np.argsort(keys)
+        keys, ids = keys[order], ids[order]
+        at = np.searchsorted(self.keys, keys)
+        self.keys = np.insert(self.keys, at, keys)
+        self.ids = np.insert(self.ids, at, ids)
+
+
+@dataclass
+class StreamedMesh:
+    verts: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) int32
+    topology: certify.Topology | None
+    bricks: int
+    bricks_sampled: int
+    bricks_meshed: int
+    near_values: np.ndarray
+    near_index: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def mesh_bricks(plan: BrickPlan, mesh_one, indices=None, triangles_hint: int = 0,
+                progress=None) -> StreamedMesh:
+    """Mesh every brick of the plan with mesh_one(plan, index) and weld them.
+
+    mesh_one returns a bricks.BrickMesh or None (no surface in that brick).
+    """
+    indices = range(len(plan)) if indices is None else indices
+    total = len(indices)
+    verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
+    faces = _Growing(3, np.int32, triangles_hint + 1024)
+    seams = _SeamRegistry()
+    topologies, seam_keys, near_v, near_i = [], [], [], []
+    timings: dict[str, float] = {}
+    sampled = meshed = 0
+    for n, index in enumerate(indices):
+        piece = mesh_one(plan, index)
+        if piece is not None:
+            sampled += 1
+            if len(piece.faces):
+                meshed += 1
+                clock = time.perf_counter()
+                _append(piece, verts, faces, seams)
+                timings["weld"] = timings.get("weld", 0.0) + time.perf_counter() - clock
+                if piece.topology is not None:
+                    topologies.append(piece.topology)
+                    seam_keys.append(piece.seam_keys)
+            near_v.append(piece.near_values)
+            near_i.append(piece.near_index)
+            for stage, seconds in piece.timings.items():
+                timings[stage] = timings.get(stage, 0.0) + seconds
+        if progress:
+            progress(n + 1, total)
+    if not faces.size:
+        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
+    clock = time.perf_counter()
+    topology = (certify.combine(topologies, seam_keys, verts.size)
+                if len(topologies) == meshed else None)
+    timings["certify"] = timings.get("certify", 0.0) + time.perf_counter() - clock
+    return StreamedMesh(verts=verts.result(), faces=faces.result(), topology=topology,
+                        bricks=total, bricks_sampled=sampled, bricks_meshed=meshed,
+                        near_values=np.concatenate(near_v) if near_v else np.zeros(0),
+                        near_index=np.concatenate(near_i) if near_i else np.zeros((0, 3), int),
+                        timings=timings)
+
+
+def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry):
+    """Add one brick's mesh: new vertices get the next ids, seam copies the ids seen."""
+    seam_rows = np.flatnonzero(piece.on_seam)
+    known = seams.lookup(piece.keys[seam_rows])
+    fresh = np.ones(len(piece.verts), dtype=bool)
+    fresh[seam_rows[known >= 0]] = False
+    ids = np.empty(len(piece.verts), dtype=np.int64)
+    ids[fresh] = verts.size + np.arange(int(fresh.sum()))
+    ids[seam_rows[known >= 0]] = known[known >= 0]
+    new_seam = seam_rows[known < 0]
+    seams.add(piece.keys[new_seam], ids[new_seam])
+    verts.append(piece.verts[fresh])
+    faces.append(ids[piece.faces].astype(np.int32))
