@@ -43,14 +43,15 @@ def test_mesh_writes_a_checked_mesh_and_report(tmp_path, capsys):
 
 @pytest.mark.device
 def test_a_mesh_that_fails_validation_is_not_written(tmp_path, monkeypatch, capsys):
-    from sdfmesh import pipeline, validate
+    from sdfmesh import bricks, meshers
 
-    real = validate.check_mesh
+    real = meshers.mesh_block
 
-    def broken(verts, faces, **kw):  # drop one triangle: a hole the validator must find
-        return real(verts, faces[:-1], **kw)
+    def broken(values, mesher="flying-edges"):  # drop one triangle: a hole the checks must find
+        verts, faces = real(values, mesher)
+        return verts, faces[:-1]
 
-    monkeypatch.setattr(pipeline, "check_mesh", broken)
+    monkeypatch.setattr(bricks.meshers, "mesh_block", broken)
     out, report = tmp_path / "m.stl", tmp_path / "r.json"
     code = run("mesh", EXAMPLES / "menger.toml", "-o", out, "--resolution", 24,
                "--set", "sdf.level=1", "--report", report)
@@ -59,6 +60,7 @@ def test_a_mesh_that_fails_validation_is_not_written(tmp_path, monkeypatch, caps
     assert "boundary edges" in capsys.readouterr().err
     r = json.loads(report.read_text())
     assert r["written"] is False and r["boundary_edges"] == 3
+    assert r["manifold3d_status"] == "OpenEdges"  # manifold3d's own check finds the hole too
     assert run("mesh", EXAMPLES / "menger.toml", "-o", out, "--resolution", 24,
                "--set", "sdf.level=1", "--force") == 0
     assert out.exists()
