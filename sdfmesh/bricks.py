@@ -180,7 +180,7 @@ class BrickMesher:
 
 
 def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
-    """Sample, mesh and certify one brick; None when it holds no surface."""
+    """Sample, mesh and certify one brick; None when it cannot hold surface (not sampled)."""
     timings = {}
     clock = time.perf_counter()
     grid = plan.grid
@@ -198,23 +198,30 @@ def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | 
     if touches_edge:
         _check_grid_boundary(block, start, grid)
     near_values, near_index = _near_samples(block, grid.h, worker.rng)
-    if not (float(block.min()) < 0 < float(block.max())):
-        return None
+    if not (float(block.min()) < 0 < float(block.max())):  # sampled, but no surface after all
+        empty = np.zeros((0, 3), np.int32)
+        return BrickMesh(index=index, verts=np.zeros((0, 3), np.float32), keys=np.zeros(0, np.int64),
+                         on_seam=np.zeros(0, bool), faces=empty, topology=None,
+                         seam_keys=(np.zeros(0, np.int64),) * 2, near_values=near_values,
+                         near_index=near_index + start, timings=timings)
 
     clock = time.perf_counter()
     local, faces = meshers.mesh_block(block, worker.mesher)
     del block
-    node, axis = meshers.edge_of_vertex(local)
+    node, axis, on_edge = meshers.edge_of_vertex(local)
     if worker.mesher != "flying-edges":  # Flying Edges welds its own output
-        node, axis, local, faces = meshers.weld_by_edge(node, axis, local, faces)
+        node, axis, on_edge, local, faces = meshers.weld_by_edge(node, axis, on_edge, local, faces)
     cells = plan.samples(index) - 1
-    on_seam = _on_brick_faces(node, axis, cells)
+    on_seam = _on_brick_faces(node, axis, cells) & on_edge
     keys = global_keys(node + start, axis, grid.shape)
+    keys[~on_edge] = -1  # never looked up: only seam vertices are
     verts = (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
     timings["mesh"] = time.perf_counter() - clock
 
+    # The certificate needs every vertex on a grid edge; without it (scikit-image's
+    # vertices inside ambiguous cells) the general check judges the whole mesh.
     topology, seam_keys = None, (np.zeros(0, np.int64), np.zeros(0, np.int64))
-    if worker.certifier is not None:
+    if worker.certifier is not None and on_edge.all():
         clock = time.perf_counter()
         topology = worker.certifier.brick(certify.pack_keys(node, axis), faces, cells,
                                           parts_per_triangle=worker.keep_parts)

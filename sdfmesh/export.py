@@ -227,7 +227,9 @@ def write_ply(f, verts: np.ndarray, faces: np.ndarray) -> None:
 def _bounds(verts: np.ndarray) -> tuple[list[float], list[float]]:
     """The float32 bounds glTF requires on positions; rounding to float32 keeps the order,
     so the bounds of the input rounded are the bounds of the values written."""
-    low, high = verts.min(axis=0).astype(_F4), verts.max(axis=0).astype(_F4)
+    # Column by column: a reduction along the rows of a (V, 3) array is several times slower.
+    low = np.array([verts[:, i].min() for i in range(3)]).astype(_F4)
+    high = np.array([verts[:, i].max() for i in range(3)]).astype(_F4)
     if not (np.isfinite(low).all() and np.isfinite(high).all()):
         raise UsageError("vertices must be finite numbers to be written as glTF")
     return [float(x) for x in low], [float(x) for x in high]

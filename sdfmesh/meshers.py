@@ -97,26 +97,33 @@ def _skimage(values: np.ndarray):
     return verts.astype(np.float32), faces.astype(np.int32)
 
 
-def edge_of_vertex(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The grid edge every vertex lies on: its first node (int32, (V, 3)) and axis.
+def edge_of_vertex(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid edge every vertex lies on: its first node (int32, (V, 3)), its axis, and
+    whether the vertex is on a grid edge at all.
 
-    In a block's own index units two coordinates of a vertex are whole numbers
-    and the third lies strictly between two (no sample is exactly zero: the tie
-    rule), so the axis is the coordinate farthest from a whole number.
+    In a block's own index units two coordinates of an edge vertex are whole
+    numbers and the third lies strictly between two (no sample is exactly zero:
+    the tie rule), so the axis is the coordinate farthest from a whole number.
+    scikit-image's marching cubes (Lewiner's) also puts vertices inside some
+    ambiguous cells; those are on no edge.
     """
     fraction = np.abs(verts - np.round(verts))
     axis = np.argmax(fraction, axis=1).astype(np.int8)
     node = np.round(verts).astype(np.int32)
     rows = np.arange(len(verts))
     node[rows, axis] = np.floor(verts[rows, axis]).astype(np.int32)
-    return node, axis
+    on_edge = np.sort(fraction, axis=1)[:, 1] == 0
+    return node, axis, on_edge
 
 
-def weld_by_edge(node: np.ndarray, axis: np.ndarray, verts: np.ndarray, faces: np.ndarray):
-    """Merge vertices on the same grid edge (a mesher that does not weld its output)."""
+def weld_by_edge(node, axis, on_edge, verts, faces):
+    """Merge vertices on the same grid edge (a mesher that does not weld its output);
+    vertices on no edge stay as they are."""
     packed = ((node[:, 0].astype(np.int64) << 42) | (node[:, 1].astype(np.int64) << 21)
               | node[:, 2].astype(np.int64)) * 3 + axis
+    packed[~on_edge] = -1 - np.flatnonzero(~on_edge)  # unique, never equal to an edge's
     unique, first, inverse = np.unique(packed, return_index=True, return_inverse=True)
     if len(unique) == len(packed):
-        return node, axis, verts, faces
-    return node[first], axis[first], verts[first], inverse.astype(np.int32)[faces]
+        return node, axis, on_edge, verts, faces
+    return (node[first], axis[first], on_edge[first], verts[first],
+            inverse.astype(np.int32).ravel()[faces])

@@ -139,7 +139,13 @@ def estimate_triangles(evaluator, lo, hi, resolution: int) -> int:
     # Fine enough that a level-3 sponge's dimension reads close to 2; finer still for
     # large meshes, where an overestimate would refuse what fits.
     coarse = (64, 128) if resolution < 1024 else (128, 256)
-    counts = [max(_surface_cells(evaluator, plan_grid(lo, hi, r)), 1) for r in coarse]
+    counts = []
+    for r in coarse:
+        cells, outside = _surface_cells(evaluator, plan_grid(lo, hi, r))
+        if not outside:  # the fine grid's samples lie among these coarse ones' cells
+            raise NothingToMesh("every sample is inside the solid: the surface is outside the "
+                                "bounds, so there is nothing to mesh in these bounds")
+        counts.append(max(cells, 1))
     dimension = float(np.clip(np.log2(counts[1] / counts[0]), 2.0, 3.0))
     cells = counts[1] * (resolution / coarse[1]) ** dimension
     return int(2.2 * cells)
@@ -219,17 +225,19 @@ def remove_small_parts(verts, faces, min_volume: float):
     return verts, faces, removed
 
 
-def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> int:
-    """Cells whose corners differ in sign, counted a slab of x at a time (little memory)."""
+def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> tuple[int, bool]:
+    """Cells whose corners differ in sign, counted a slab of x at a time (little memory),
+    and whether any sample is outside the solid."""
     from dataclasses import replace
 
     nx = grid.shape[0]
-    total = 0
+    total, outside = 0, False
     for start in range(0, nx - 1, rows):
         stop = min(nx, start + rows + 1)  # one shared row with the next slab
         slab = replace(grid, origin=grid.origin + np.array([start * grid.h, 0, 0]),
                        shape=(stop - start,) + tuple(grid.shape[1:]))
         inside = evaluator.grid(slab) < 0
+        outside = outside or not inside.all()
         cells = tuple(s - 1 for s in inside.shape)
         first = inside[:-1, :-1, :-1]
         changed = np.zeros(cells, dtype=bool)
@@ -238,7 +246,7 @@ def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> int:
                 for dz in (0, 1):
                     changed |= inside[dx:dx + cells[0], dy:dy + cells[1], dz:dz + cells[2]] != first
         total += int(changed.sum())
-    return total
+    return total, outside
 
 
 def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: float = 2.0) -> int:
