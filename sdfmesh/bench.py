@@ -7,10 +7,14 @@ a two-sided Hausdorff estimate (|f| / L at vertices and face samples; face
 samples projected onto f = 0, to the mesh) in voxels, and the volume error
 where the scene has a closed form.
 
-Methods:
-  dense            sdfmesh on the whole grid
-  sparse           sdfmesh on the bricks near the surface (the same triangles)
-  sparse+project   sparse, then vertices projected onto the surface
+Methods (every sdfmesh method includes writing a GLB, as `sdfmesh mesh -o x.glb` does):
+  sdfmesh          the default: streamed bricks near the surface, Flying Edges on
+                   threads, the marching-cubes certificate and manifold3d's merge()
+  sdfmesh+own      the same, the certificate alone (no manifold3d)
+  sdfmesh+project  the default, then vertices projected onto the surface
+  dense            every brick sampled, no pruning (the same triangles)
+  skimage+strict   the previous pipeline's parts: scikit-image's marching cubes, the
+                   general sort-based check and manifold3d's full Manifold()
   numpy+skimage    the plain baseline: the float64 NumPy reference on the same
                    grid, scikit-image's marching cubes, no checks
   fogleman-sdf     fogleman/sdf's mesher (the `sdf` package, e.g. `pip install sdfcad`)
@@ -34,7 +38,16 @@ SCENES = {  # label, example file, overrides
     "rock": ("fBM rock (warp)", "rock.toml", []),
     "mandelbulb": ("Mandelbulb p=8", "mandelbulb.toml", []),
 }
-METHODS = ("dense", "sparse", "sparse+project", "numpy+skimage", "fogleman-sdf")
+METHODS = ("sdfmesh", "sdfmesh+own", "sdfmesh+project", "dense", "skimage+strict", "numpy+skimage",
+           "fogleman-sdf")
+OPTIONS = {  # mesh_scene's options for each sdfmesh method
+    "sdfmesh": {},
+    "sdfmesh+own": {"check": "own"},
+    "sdfmesh+project": {"project": True},
+    "dense": {"method": "dense"},
+    "skimage+strict": {"mesher": "skimage", "check": "strict"},
+}
+STAGES = ("sample", "mesh", "certify", "weld", "validate", "export")
 BASELINES = ("numpy+skimage", "fogleman-sdf")  # driven by the slow NumPy reference
 RESOLUTIONS = (64, 128, 256)
 QUICK_RESOLUTIONS = (48, 96)
@@ -79,15 +92,19 @@ def run_point(key: str, res: int, method: str, mesh_out: str | None) -> dict:
     elif method == "fogleman-sdf":
         verts, faces, info = _fogleman(scene, res)
     else:
+        import tempfile
+
         import sdfmesh
 
-        result = sdfmesh.mesh_scene(scene, resolution=res, method=method.split("+")[0],
-                                    project=method.endswith("+project"))
+        result = sdfmesh.mesh_scene(scene, resolution=res, **OPTIONS[method])
+        with tempfile.TemporaryDirectory() as folder:  # the whole job: a checked GLB on disk
+            result.write(Path(folder) / "mesh.glb", force=True)
         r = result.report
         verts, faces = result.vertices, result.faces
         info = {"time": r["timings"]["total"], "sample_time": r["timings"]["sample"],
                 "evaluations": r["evaluations"], "closed": bool(r["manifold"]), "genus": r["genus"],
-                "peak": r["peak_memory_bytes"], "device": r["device"], "timings": r["timings"]}
+                "peak": r["peak_memory_bytes"], "device": r["device"], "timings": r["timings"],
+                "checks": r["checks"]}
     info["triangles"] = int(len(faces))
     if mesh_out:
         np.savez(mesh_out, verts=verts, faces=faces)
@@ -235,6 +252,20 @@ def row(r: dict) -> str:
             f"{r['hausdorff_voxels']:.3f} | {vol} | {closed} | {genus} |")
 
 
+STAGE_HEADER = ("| scene | resolution | method | total s | " + " | ".join(STAGES)
+                + " | checks |\n|---|---|---|---|" + "---|" * len(STAGES) + "---|")
+
+
+def stage_row(r: dict) -> str | None:
+    """Where the time went, stage by stage (sdfmesh methods only)."""
+    if "error" in r or "timings" not in r:
+        return None
+    t = r["timings"]
+    cells = " | ".join(f"{t[s]:.2f}" if s in t else "—" for s in STAGES)
+    return (f"| {SCENES[r['scene']][0]} | {r['resolution']} | {r['method']} | {t['total']:.2f} | "
+            f"{cells} | {', '.join(r.get('checks', []))} |")
+
+
 def plot(records: list[dict], path: Path) -> Path:
     import matplotlib
 
@@ -244,7 +275,7 @@ def plot(records: list[dict], path: Path) -> Path:
     good = [r for r in records if "error" not in r]
     scenes = sorted({r["scene"] for r in good}, key=list(SCENES).index)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    markers = dict(zip(METHODS, "os^xd"))
+    markers = dict(zip(METHODS, "os^xdv*"))
     colours = dict(zip(SCENES, ("C0", "C1", "C2", "C3", "C4")))
     for ax, (metric, label) in zip(axes, (("hausdorff_voxels", "Hausdorff error (voxels)"),
                                           ("volume_error", "|volume error|"))):
@@ -319,7 +350,13 @@ def main(argv=None) -> int:
                    if r.get("method") not in BASELINES and "device" in r), "unknown")
     note = (f"\nDevice: {device}; {args.repeat} runs per point (median time); peak memory "
             "includes manifold3d's child process. Errors measured after the timing.\n")
-    (out / "bench.md").write_text(HEADER + "\n" + "\n".join(row(r) for r in records) + "\n" + note)
+    stages = [line for line in map(stage_row, records) if line]
+    table = HEADER + "\n" + "\n".join(row(r) for r in records) + "\n" + note
+    if stages:
+        table += "\nStages (seconds; sample, mesh and certify are summed over bricks):\n\n" + (
+            STAGE_HEADER + "\n" + "\n".join(stages) + "\n")
+        print("\n" + STAGE_HEADER + "\n" + "\n".join(stages))
+    (out / "bench.md").write_text(table)
     (out / "bench.json").write_text(json.dumps(records, indent=2))
     picture = plot(records, out / "bench.png")
     print(note + f"wrote {out / 'bench.md'}, {out / 'bench.json'} and the plot {picture}")

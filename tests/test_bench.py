@@ -10,15 +10,19 @@ from sdfmesh import cli
 @pytest.mark.device
 def test_a_small_sweep_writes_table_json_and_plot(tmp_path, capsys):
     code = cli.main(["bench", "--scenes", "sphere", "--resolutions", "24", "--repeat", "1",
-                     "--methods", "dense,sparse,numpy+skimage", "--out", str(tmp_path)])
+                     "--methods", "sdfmesh,skimage+strict,numpy+skimage", "--out", str(tmp_path)])
     assert code == 0
     out = capsys.readouterr().out
     assert f"wrote {tmp_path / 'bench.md'}" in out
     records = json.loads((tmp_path / "bench.json").read_text())
-    assert [r["method"] for r in records] == ["dense", "sparse", "numpy+skimage"]
-    dense, sparse, baseline = records
-    assert dense["triangles"] == sparse["triangles"] == baseline["triangles"]  # one grid, one mesh
-    assert dense["closed"] and sparse["closed"] and baseline["closed"] is None
+    assert [r["method"] for r in records] == ["sdfmesh", "skimage+strict", "numpy+skimage"]
+    fast, reference, baseline = records
+    assert fast["triangles"] == reference["triangles"] == baseline["triangles"]  # one grid, one mesh
+    assert fast["closed"] and reference["closed"] and baseline["closed"] is None
+    assert "manifold3d MeshGL.merge()" in fast["checks"]
+    assert "manifold3d Manifold()" in reference["checks"]
+    assert "export" in fast["timings"]
+    assert "| sdfmesh |" in (tmp_path / "bench.md").read_text().split("Stages")[1]
     for r in records:  # a sphere at 24 cells: well under a voxel, volume within a percent
         assert 0 < r["hausdorff_voxels"] < 0.5 and abs(r["volume_error"]) < 0.01
     assert (tmp_path / "bench.png").stat().st_size > 10_000
