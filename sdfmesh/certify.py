@@ -111,6 +111,7 @@ class Certifier:
         self.runtime = runtime
         program = runtime.build(certify_source())
         cl = runtime.cl
+        self._scratch_buffers = {}
         self._k = {name: cl.Kernel(program, name) for name in (
             "certify_triangles", "certify_edges", "certify_corners", "certify_vertices",
             "label_hook", "label_compress", "mesh_geometry")}
@@ -126,6 +127,18 @@ class Certifier:
         if fill is not None:
             cl.enqueue_fill_buffer(self.runtime.queue, buf, np.int32(fill), 0, max(4, int(nbytes)))
         return buf
+
+    def _scratch(self, name: str, nbytes: int):
+        """A device buffer kept between bricks, grown when a brick needs more.
+
+        The slot tables are never cleared: the kernels check that what a slot
+        holds is a half-edge of this brick with the right ends (certify.cl)."""
+        have = self._scratch_buffers.get(name)
+        if have is None or have.size < nbytes:
+            have = self.runtime.cl.Buffer(self.runtime.context, self.runtime.cl.mem_flags.READ_WRITE,
+                                          max(4096, int(1.25 * nbytes)))
+            self._scratch_buffers[name] = have
+        return have
 
     def _run(self, name, count, *args):
         """One work-item per element, in groups of GROUP (the kernels guard the tail).
@@ -148,22 +161,21 @@ class Certifier:
         i32 = np.int32
         faces_b = self._buffer(np.asarray(faces, dtype=np.int32))
         keys_b = self._buffer(np.asarray(keys, dtype=np.uint32))
-        table = self._buffer(nbytes=4 * SLOTS * nv, fill=-1)
-        tri_cell = self._buffer(nbytes=4 * nf)
-        face_out = self._buffer(nbytes=16 * nv, fill=-1)
-        face_in = self._buffer(nbytes=16 * nv, fill=-1)
-        errors = self._buffer(nbytes=4 * (len(ERRORS) + 1), fill=0)
-        twin = self._buffer(nbytes=12 * nf)
+        table = self._scratch("table", 4 * SLOTS * nv)
+        face_out = self._scratch("face_out", 16 * nv)
+        face_in = self._scratch("face_in", 16 * nv)
+        tri_cell = self._scratch("tri_cell", 4 * nf)
+        twin = self._scratch("twin", 12 * nf)
         room = 3 * nf
-        seam = self._buffer(nbytes=4 * room)
+        seam = self._scratch("seam", 4 * room)
+        errors = self._buffer(nbytes=4 * (len(ERRORS) + 1), fill=0)
         self._run("certify_triangles", nf, faces_b, keys_b, i32(nf), ci, cj, ck, table, tri_cell,
                   face_out, face_in, errors)
-        self._run("certify_edges", 3 * nf, faces_b, keys_b, i32(nf), ci, cj, ck, table, tri_cell,
+        self._run("certify_edges", nf, faces_b, keys_b, i32(nf), ci, cj, ck, table, tri_cell,
                   face_out, face_in, twin, seam, i32(room), errors)
-        self._run("certify_corners", 3 * nf, faces_b, keys_b, i32(nf), ci, cj, ck, twin, tri_cell,
-                  errors)
-        self._run("certify_vertices", nv, keys_b, i32(nv), ci, cj, ck, face_out, face_in, errors)
-        del table, face_out, face_in
+        self._run("certify_corners", nf, faces_b, keys_b, i32(nf), twin, tri_cell, errors)
+        self._run("certify_vertices", nv, faces_b, keys_b, i32(nf), i32(nv), ci, cj, ck,
+                  face_out, face_in, tri_cell, errors)
         labels = self._labels(twin, nf)
         counts = np.empty(len(ERRORS) + 1, dtype=np.int32)
         cl.enqueue_copy(q, counts, errors)
@@ -185,18 +197,11 @@ class Certifier:
             parts=int(root.sum()), triangle_part=part if parts_per_triangle else None)
 
     def _labels(self, twin, nf):
-        """Connected parts over triangles joined by twins: hook, repeat until stable."""
-        cl = self.runtime.cl
-        q = self.runtime.queue
+        """Connected parts over triangles joined by twins: one hooking pass, then every
+        label pointed at its root."""
         label = self._buffer(np.arange(nf, dtype=np.int32))
         changed = self._buffer(nbytes=4, fill=0)
-        flag = np.zeros(1, dtype=np.int32)
-        for _ in range(64):
-            cl.enqueue_fill_buffer(q, changed, np.int32(0), 0, 4)
-            self._run("label_hook", nf, twin, np.int32(nf), label, changed)
-            cl.enqueue_copy(q, flag, changed)
-            if not flag[0]:
-                break
+        self._run("label_hook", nf, twin, np.int32(nf), label, changed)
         self._run("label_compress", nf, np.int32(nf), label)
         return label
 
