@@ -28,7 +28,7 @@ from .sampling import LANES, TIE_SHIFT, Evaluator, Grid
 
 BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
 SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
-NEAR_SAMPLES = 4096  # samples near the surface kept per brick, for the float32 sign check
+NEAR_SAMPLES = 2048  # samples near the surface kept per brick (at most), for the float32 check
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,11 @@ class BrickPlan:
         """Grid index of the brick's first sample."""
         return np.array(np.unravel_index(index, self.counts)) * self.cells
 
+    @property
+    def centre(self) -> np.ndarray:
+        """The grid's centre: every brick's volume is summed about this one point."""
+        return self.grid.origin + self.grid.h * (np.asarray(self.grid.shape) - 1) / 2.0
+
     def samples(self, index: int) -> np.ndarray:
         """Samples along each axis: cells + 1, fewer at the grid's far end."""
         return np.minimum(self.cells + 1, np.asarray(self.grid.shape) - self.start(index))
@@ -76,7 +81,9 @@ class BrickMesh:
     seam_keys: tuple[np.ndarray, np.ndarray]  # global keys of the seam half-edges' ends
     near_values: np.ndarray  # a few samples near the surface and their grid indices,
     near_index: np.ndarray  # for the float32 sign check
-    evaluated: int = 0  # SDF evaluations
+    local_keys: np.ndarray | None = None  # brick-local keys for the certificate, until it runs
+    geometry: tuple[float, float, int] = (0.0, 0.0, 0)  # volume, area, zero-area triangles
+    max_value: float = 0.0  # the largest |f| at a vertex: how far vertices are from f = 0
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -181,6 +188,15 @@ class BrickMesher:
 
 def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
     """Sample, mesh and certify one brick; None when it cannot hold surface (not sampled)."""
+    piece = sample_and_mesh(worker, plan, index)
+    return piece if piece is None else certify_brick(worker, plan, piece)
+
+
+def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
+    """The first half of a brick's work: samples, marching cubes, keys, vertex errors.
+
+    It uses the evaluator's kernels and queue only, the second half the
+    certificate's, so two bricks can be in flight at once (stream.py)."""
     timings = {}
     clock = time.perf_counter()
     grid = plan.grid
@@ -198,12 +214,12 @@ def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | 
     if touches_edge:
         _check_grid_boundary(block, start, grid)
     near_values, near_index = _near_samples(block, grid.h, worker.rng)
+    piece = BrickMesh(index=index, verts=np.zeros((0, 3), np.float32), keys=np.zeros(0, np.int64),
+                      on_seam=np.zeros(0, bool), faces=np.zeros((0, 3), np.int32), topology=None,
+                      seam_keys=(np.zeros(0, np.int64),) * 2, near_values=near_values,
+                      near_index=near_index + start, timings=timings)
     if not (float(block.min()) < 0 < float(block.max())):  # sampled, but no surface after all
-        empty = np.zeros((0, 3), np.int32)
-        return BrickMesh(index=index, verts=np.zeros((0, 3), np.float32), keys=np.zeros(0, np.int64),
-                         on_seam=np.zeros(0, bool), faces=empty, topology=None,
-                         seam_keys=(np.zeros(0, np.int64),) * 2, near_values=near_values,
-                         near_index=near_index + start, timings=timings)
+        return piece
 
     clock = time.perf_counter()
     local, faces = meshers.mesh_block(block, worker.mesher)
@@ -212,24 +228,36 @@ def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | 
     if worker.mesher != "flying-edges":  # Flying Edges welds its own output
         node, axis, on_edge, local, faces = meshers.weld_by_edge(node, axis, on_edge, local, faces)
     cells = plan.samples(index) - 1
-    on_seam = _on_brick_faces(node, axis, cells) & on_edge
-    keys = global_keys(node + start, axis, grid.shape)
-    keys[~on_edge] = -1  # never looked up: only seam vertices are
-    verts = (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+    piece.on_seam = _on_brick_faces(node, axis, cells) & on_edge
+    piece.keys = global_keys(node + start, axis, grid.shape)
+    piece.keys[~on_edge] = -1  # never looked up: only seam vertices are
+    piece.verts = (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+    piece.faces = faces
+    piece.local_keys = certify.pack_keys(node, axis) if on_edge.all() else None
     timings["mesh"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    piece.max_value = float(np.abs(worker.sampler.evaluator.points(piece.verts)).max())
+    timings["measure"] = time.perf_counter() - clock
+    return piece
 
-    # The certificate needs every vertex on a grid edge; without it (scikit-image's
-    # vertices inside ambiguous cells) the general check judges the whole mesh.
-    topology, seam_keys = None, (np.zeros(0, np.int64), np.zeros(0, np.int64))
-    if worker.certifier is not None and on_edge.all():
-        clock = time.perf_counter()
-        topology = worker.certifier.brick(certify.pack_keys(node, axis), faces, cells,
-                                          parts_per_triangle=worker.keep_parts)
-        seam_keys = (keys[topology.seam_from], keys[topology.seam_to])
-        timings["certify"] = time.perf_counter() - clock
-    return BrickMesh(index=index, verts=verts, keys=keys, on_seam=on_seam, faces=faces,
-                     topology=topology, seam_keys=seam_keys, near_values=near_values,
-                     near_index=near_index + start, evaluated=0, timings=timings)
+
+def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+    """The second half: the brick's certificate and its volume and area.
+
+    The certificate needs every vertex on a grid edge; without it (scikit-image's
+    vertices inside ambiguous cells) the general check judges the whole mesh."""
+    if worker.certifier is None or not len(piece.faces):
+        return piece
+    clock = time.perf_counter()
+    if piece.local_keys is not None:
+        cells = plan.samples(piece.index) - 1
+        piece.topology = worker.certifier.brick(piece.local_keys, piece.faces, cells,
+                                                parts_per_triangle=worker.keep_parts)
+        piece.seam_keys = (piece.keys[piece.topology.seam_from], piece.keys[piece.topology.seam_to])
+        piece.local_keys = None
+    piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
+    piece.timings["certify"] = time.perf_counter() - clock
+    return piece
 
 
 def _on_brick_faces(node, axis, cells) -> np.ndarray:
@@ -244,7 +272,7 @@ def _on_brick_faces(node, axis, cells) -> np.ndarray:
 def _near_samples(block, h, rng, count=NEAR_SAMPLES):
     """A random few samples within 2 voxels of the surface, with their indices in the block."""
     flat = block.ravel()
-    picks = rng.integers(0, len(flat), size=min(len(flat), 16 * count))
+    picks = rng.integers(0, len(flat), size=min(len(flat), 4 * count))
     values = flat[picks]
     near = np.abs(values) < 2 * h
     picks = picks[near][:count]

@@ -112,6 +112,8 @@ class Certifier:
         program = runtime.build(certify_source())
         cl = runtime.cl
         self._scratch_buffers = {}
+        # A queue of its own, so that its kernels run beside the sampler's (stream.py).
+        self.queue = cl.CommandQueue(runtime.context)
         self._k = {name: cl.Kernel(program, name) for name in (
             "certify_triangles", "certify_edges", "certify_corners", "certify_vertices",
             "label_hook", "label_compress", "mesh_geometry")}
@@ -125,7 +127,7 @@ class Certifier:
                              hostbuf=array)
         buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, max(4, int(nbytes)))
         if fill is not None:
-            cl.enqueue_fill_buffer(self.runtime.queue, buf, np.int32(fill), 0, max(4, int(nbytes)))
+            cl.enqueue_fill_buffer(self.queue, buf, np.int32(fill), 0, max(4, int(nbytes)))
         return buf
 
     def _scratch(self, name: str, nbytes: int):
@@ -148,14 +150,14 @@ class Certifier:
         kernel = self._k[name]
         kernel.set_args(*args)
         size = max(GROUP, -(-int(count) // GROUP) * GROUP)
-        self.runtime.cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, (size,), (GROUP,))
+        self.runtime.cl.enqueue_nd_range_kernel(self.queue, kernel, (size,), (GROUP,))
 
     def brick(self, keys: np.ndarray, faces: np.ndarray, cells, parts_per_triangle=False
               ) -> BrickTopology:
         """Certify one brick's mesh: keys (V,) uint32 local, faces (F, 3) local ids,
         cells the brick's cell counts (i, j, k)."""
         cl = self.runtime.cl
-        q = self.runtime.queue
+        q = self.queue
         nv, nf = len(keys), len(faces)
         ci, cj, ck = (np.int32(c) for c in cells)
         i32 = np.int32
@@ -223,7 +225,7 @@ class Certifier:
                         volume, area, zeros)
         out = [np.empty(groups, dtype=acc), np.empty(groups, dtype=acc), np.empty(groups, np.int32)]
         for host, dev in zip(out, (volume, area, zeros)):
-            cl.enqueue_copy(self.runtime.queue, host, dev)
+            cl.enqueue_copy(self.queue, host, dev)
         return float(out[0].sum(dtype=np.float64)), float(out[1].sum(dtype=np.float64)), int(
             out[2].sum())
 
@@ -233,7 +235,7 @@ class Certifier:
 
         kernel = self._k[name]
         kernel.set_args(*args)
-        launch(self.runtime.queue, kernel, (int(count),))
+        launch(self.queue, kernel, (int(count),))
 
 
 @dataclass
@@ -282,8 +284,8 @@ def combine(bricks: list[BrickTopology], seam_keys: list[tuple[np.ndarray, np.nd
     problems = _problems(errors)
     chi = int(vertices - triangles // 2)  # V - E + F with E = 3F/2 on a closed mesh
     genus = (2 * components - chi) // 2 if not problems else None
-    triangle_part = None
-    if bricks and all(b.triangle_part is not None for b in bricks):
+    triangle_part = None  # only where there are parts to tell apart (specks, volumes)
+    if components > 1 and all(b.triangle_part is not None for b in bricks):
         triangle_part = np.concatenate([merged[b.triangle_part + offsets[i]]
                                         for i, b in enumerate(bricks)]).astype(np.int32)
     return Topology(triangles=triangles, vertices=vertices, errors=errors,

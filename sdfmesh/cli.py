@@ -117,14 +117,14 @@ def cmd_mesh(args) -> int:
                         max_memory=budget, progress=progress, thicken=thicken,
                         remove_specks=args.remove_specks, method=args.method, project=args.project,
                         mesher=args.mesher, threads=args.threads, check=args.check)
-    for warning in result.report["warnings"]:
-        print(f"sdfmesh: warning: {warning}", file=sys.stderr)
-    check = result.check
     failed = None
-    try:
+    try:  # written while manifold3d finishes its check; kept only if the check passes
         result.write(out, force=args.force)
     except ValidationError as e:
         failed = e
+    for warning in result.report["warnings"]:
+        print(f"sdfmesh: warning: {warning}", file=sys.stderr)
+    check = result.check
     result.report["written"] = failed is None
     if args.report:
         payload = json.dumps(result.report, indent=2).encode()

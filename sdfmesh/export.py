@@ -58,7 +58,7 @@ def check_output_path(path: str | os.PathLike, formats=FORMATS) -> Path:
     return path
 
 
-def atomic_write(path: str | os.PathLike, write) -> Path:
+def atomic_write(path: str | os.PathLike, write, before_rename=None) -> Path:
     """Call write(file_object) on a temporary file, then rename it to `path`."""
     path = Path(path)
     try:
@@ -71,6 +71,8 @@ def atomic_write(path: str | os.PathLike, write) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)
+        if before_rename is not None:
+            before_rename()
         os.replace(tmp, path)
     except BaseException as e:  # Ctrl-C included: remove the partial file, keep the old one
         try:
@@ -302,20 +304,25 @@ def write_glb(f, verts: np.ndarray, faces: np.ndarray) -> None:
 _STREAMERS = {"stl": _stream_stl, "ply": _stream_ply, "glb": _stream_glb}
 
 
-def write_mesh(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray) -> Path:
+def write_mesh(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray,
+               before_rename=None) -> Path:
+    """Write a mesh by suffix, atomically.  before_rename() runs once the temporary file
+    is complete and may raise to keep it from ever replacing `path` (a check that
+    finishes while the file is written)."""
     path = check_output_path(path)
     file_type = FORMATS[path.suffix.lower()]
     if file_type in _STREAMERS:
         stream = _STREAMERS[file_type]
         verts, faces = _mesh_arrays(verts, faces)  # refused before any file is made
-        return atomic_write(path, lambda f: stream(f, verts, faces))
+        return atomic_write(path, lambda f: stream(f, verts, faces), before_rename)
     mesh = to_trimesh(verts, faces)
     if file_type == "gltf":
         # One self-contained file: buffers embedded as base64.
         files = mesh.export(file_type="gltf", embed_buffers=True)  # {name: bytes}, one entry
         (payload,) = files.values()
-        return atomic_write(path, lambda f: f.write(payload))
-    return atomic_write(path, lambda f: mesh.export(file_obj=f, file_type=file_type))
+        return atomic_write(path, lambda f: f.write(payload), before_rename)
+    return atomic_write(path, lambda f: mesh.export(file_obj=f, file_type=file_type),
+                        before_rename)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:

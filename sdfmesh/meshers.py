@@ -107,12 +107,13 @@ def edge_of_vertex(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     scikit-image's marching cubes (Lewiner's) also puts vertices inside some
     ambiguous cells; those are on no edge.
     """
-    fraction = np.abs(verts - np.round(verts))
+    whole = np.round(verts)
+    fraction = np.abs(verts - whole)
     axis = np.argmax(fraction, axis=1).astype(np.int8)
-    node = np.round(verts).astype(np.int32)
+    node = whole.astype(np.int32)
     rows = np.arange(len(verts))
     node[rows, axis] = np.floor(verts[rows, axis]).astype(np.int32)
-    on_edge = np.sort(fraction, axis=1)[:, 1] == 0
+    on_edge = np.count_nonzero(fraction == 0, axis=1) == 2
     return node, axis, on_edge
 
 

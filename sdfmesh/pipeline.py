@@ -9,8 +9,6 @@ from __future__ import annotations
 import resource
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
-
 import numpy as np
 
 from . import bricks, codegen, meshers, meshing, stream
@@ -24,24 +22,60 @@ from .scene import Scene
 from .validate import MeshCheck, check_mesh
 
 
-@dataclass
 class MeshResult:
-    vertices: np.ndarray  # (V, 3) float64
-    faces: np.ndarray  # (F, 3) int64, counter-clockwise seen from outside
-    check: MeshCheck
-    grid: Grid
-    report: dict
+    """A checked mesh: vertices (V, 3) float32 and faces (F, 3) int32, counter-clockwise
+    seen from outside, with its check, grid and report.
+
+    manifold3d's verdict may still be on its way (it runs in a child process beside
+    the rest of the job): `check` and `report` wait for it, and `write` writes the
+    file meanwhile and only lets it replace the target once the verdict is in.
+    """
+
+    def __init__(self, vertices, faces, check: MeshCheck, grid: Grid, report: dict, pending=None):
+        self.vertices, self.faces, self.grid = vertices, faces, grid
+        self._check, self._report, self._pending = check, report, pending
+
+    @property
+    def check(self) -> MeshCheck:
+        self._settle()
+        return self._check
+
+    @property
+    def report(self) -> dict:
+        self._settle()
+        return self._report
+
+    def _settle(self):
+        if self._pending is None:
+            return
+        clock = time.perf_counter()
+        finish, self._pending = self._pending, None
+        self._check = finish()
+        timings = self._report["timings"]
+        timings["judge_wait"] = time.perf_counter() - clock
+        timings["total"] += timings["judge_wait"]
+        self._report.update(self._check.as_dict())
+        self._report["peak_memory_bytes"] = peak_memory_bytes()
 
     def write(self, path, force: bool = False):
         """Write the mesh by suffix; a mesh that failed its checks needs force=True."""
-        if not self.check.manifold and not force:
-            raise ValidationError("the mesh is not a closed manifold (" + "; ".join(self.check.problems)
-                                  + "); not written (--force writes it anyway)")
+        def verdict():
+            self._settle()
+            if not self._check.manifold and not force:
+                raise ValidationError("the mesh is not a closed manifold ("
+                                      + "; ".join(self._check.problems)
+                                      + "); not written (--force writes it anyway)")
+
+        if self._pending is None or not self._check.manifold:
+            verdict()  # known already: refuse before writing anything
         t = time.perf_counter()
-        out = write_mesh(path, self.vertices, self.faces)
-        self.report["timings"]["export"] = time.perf_counter() - t
-        self.report["timings"]["total"] += self.report["timings"]["export"]
-        self.report["output"] = str(out)
+        try:
+            out = write_mesh(path, self.vertices, self.faces, before_rename=verdict)
+        finally:
+            elapsed = time.perf_counter() - t - self._report["timings"].get("judge_wait", 0.0)
+            self._report["timings"]["export"] = elapsed
+            self._report["timings"]["total"] += elapsed
+        self._report["output"] = str(out)
         return out
 
 
@@ -163,10 +197,14 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
             streamed, evaluator, grid, speck_volume, remove_specks, project, warnings)
     progress.stage("checking")
     with watch.stage("validate"):
-        mesh_check, volumes = _validate(verts, faces, topology, worker.certifier, (lo + hi) / 2,
-                                        check)
-        vertex_error = (np.abs(evaluator.points(verts)) / root.lipschitz() / grid.h if len(verts)
-                        else np.zeros(1))
+        changed = project or specks_removed  # the bricks' own measures no longer hold
+        geometry = (worker.certifier.geometry(verts, faces, plan_.centre) if changed
+                    else streamed.geometry)
+        mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
+                                                check)
+        max_value = (float(np.abs(evaluator.points(verts)).max()) if changed and len(verts)
+                     else streamed.max_value)
+        vertex_error = max_value / root.lipschitz() / grid.h
     specks = int(np.sum(volumes < speck_volume))
     if specks:
         warnings.append(f"{specks} tiny parts (under 2 voxels of volume) from sampling sharp tips; "
@@ -204,35 +242,37 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "memory_estimate_bytes": estimate,
         "triangles_estimate": triangles,
         "peak_memory_bytes": peak_memory_bytes(),
-        "max_vertex_error": float(vertex_error.max()),
+        "max_vertex_error": float(vertex_error),
         "warnings": warnings,
         "scene": scene.source,
         "tree": scene.root.to_dict(),
     }
-    return MeshResult(verts, faces, mesh_check, grid, report)
+    return MeshResult(verts, faces, mesh_check, grid, report, pending=finish)
 
 
-def _validate(verts, faces, topology, certifier, centre, check):
-    """The mesh's check and the volume of each part (largest first).
+def _validate(verts, faces, topology, geometry, centre, check):
+    """The mesh's check so far, a function that completes it, and the parts' volumes.
 
-    manifold3d runs in a forked child beside the certificate's geometry pass.
+    manifold3d runs in a forked child beside the rest of the job (the
+    certificate's geometry pass, the report, the export); finish() joins it.
     Without a certificate (clean-up changed the parts) the general check runs.
     """
     from .validate import _Manifold3dJob, check_certified
 
     if topology is None:
         general = check_mesh(verts, faces, use_manifold3d=check != "own")
-        return general, meshing.component_volumes(verts, faces)
+        return general, None, meshing.component_volumes(verts, faces)
     judge = None
     if check != "own" and len(faces):
         judge = _Manifold3dJob(verts, faces, how="construct" if check == "strict" else "merge")
-    geometry = certifier.geometry(verts, faces, centre)
     reference = check_mesh(verts, faces, use_manifold3d=False) if check == "strict" else None
-    result = check_certified(topology, geometry, judge, reference)
+    result = check_certified(topology, geometry, None, reference)
     volumes = np.array([result.volume])
     if topology.components > 1 and topology.triangle_part is not None:
         volumes = _part_volumes(verts, faces, topology.triangle_part, topology.components, centre)
-    return result, volumes
+    if judge is None:
+        return result, None, volumes
+    return result, lambda: check_certified(topology, geometry, judge, reference), volumes
 
 
 def _part_volumes(verts, faces, part, parts, centre, chunk=1 << 20):

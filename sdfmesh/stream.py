@@ -16,7 +16,7 @@ import numpy as np
 
 from . import certify
 from .bricks import BrickMesh, BrickPlan
-from .errors import NothingToMesh
+from .errors import NothingToMesh, UsageError
 
 
 class _Growing:
@@ -72,16 +72,24 @@ class StreamedMesh:
     bricks_meshed: int
     near_values: np.ndarray
     near_index: np.ndarray
+    geometry: tuple[float, float, int]  # volume, area, zero-area triangles: summed over bricks
+    max_value: float  # the largest |f| at a vertex
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def mesh_bricks(plan: BrickPlan, mesh_one, indices=None, triangles_hint: int = 0,
+def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
                 progress=None) -> StreamedMesh:
-    """Mesh every brick of the plan with mesh_one(plan, index) and weld them.
+    """Mesh every brick of the plan with a bricks.BrickMesher and weld them.
 
-    mesh_one returns a bricks.BrickMesh or None (no surface in that brick).
+    Two bricks are in flight: while one is certified and welded here, the next
+    is sampled and meshed on a second thread (the kernels, VTK and most NumPy
+    calls release the GIL), so neither core waits for the other's stage.
     """
-    indices = range(len(plan)) if indices is None else indices
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .bricks import certify_brick, sample_and_mesh
+
+    indices = list(range(len(plan)) if indices is None else indices)
     total = len(indices)
     verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
     faces = _Growing(3, np.int32, triangles_hint + 1024)
@@ -89,24 +97,35 @@ def mesh_bricks(plan: BrickPlan, mesh_one, indices=None, triangles_hint: int = 0
     topologies, seam_keys, near_v, near_i = [], [], [], []
     timings: dict[str, float] = {}
     sampled = meshed = 0
-    for n, index in enumerate(indices):
-        piece = mesh_one(plan, index)
-        if piece is not None:
-            sampled += 1
-            if len(piece.faces):
-                meshed += 1
-                clock = time.perf_counter()
-                _append(piece, verts, faces, seams)
-                timings["weld"] = timings.get("weld", 0.0) + time.perf_counter() - clock
-                if piece.topology is not None:
-                    topologies.append(piece.topology)
-                    seam_keys.append(piece.seam_keys)
-            near_v.append(piece.near_values)
-            near_i.append(piece.near_index)
-            for stage, seconds in piece.timings.items():
-                timings[stage] = timings.get(stage, 0.0) + seconds
-        if progress:
-            progress(n + 1, total)
+    volume = area = 0.0
+    zero_area = 0
+    max_value = 0.0
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as pool:
+        ahead = pool.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
+        for n in range(total):
+            piece = ahead.result()
+            if n + 1 < total:
+                ahead = pool.submit(sample_and_mesh, worker, plan, indices[n + 1])
+            if piece is not None:
+                piece = certify_brick(worker, plan, piece)
+                sampled += 1
+                if len(piece.faces):
+                    meshed += 1
+                    clock = time.perf_counter()
+                    _append(piece, verts, faces, seams)
+                    timings["weld"] = timings.get("weld", 0.0) + time.perf_counter() - clock
+                    if piece.topology is not None:
+                        topologies.append(piece.topology)
+                        seam_keys.append(piece.seam_keys)
+                    volume, area = volume + piece.geometry[0], area + piece.geometry[1]
+                    zero_area += piece.geometry[2]
+                    max_value = max(max_value, piece.max_value)
+                near_v.append(piece.near_values)
+                near_i.append(piece.near_index)
+                for stage, seconds in piece.timings.items():
+                    timings[stage] = timings.get(stage, 0.0) + seconds
+            if progress:
+                progress(n + 1, total)
     if not faces.size:
         raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
     clock = time.perf_counter()
@@ -117,7 +136,7 @@ def mesh_bricks(plan: BrickPlan, mesh_one, indices=None, triangles_hint: int = 0
                         bricks=total, bricks_sampled=sampled, bricks_meshed=meshed,
                         near_values=np.concatenate(near_v) if near_v else np.zeros(0),
                         near_index=np.concatenate(near_i) if near_i else np.zeros((0, 3), int),
-                        timings=timings)
+                        geometry=(volume, area, zero_area), max_value=max_value, timings=timings)
 
 
 def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry):
@@ -126,10 +145,13 @@ def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegi
     known = seams.lookup(piece.keys[seam_rows])
     fresh = np.ones(len(piece.verts), dtype=bool)
     fresh[seam_rows[known >= 0]] = False
-    ids = np.empty(len(piece.verts), dtype=np.int64)
-    ids[fresh] = verts.size + np.arange(int(fresh.sum()))
+    if verts.size + len(piece.verts) >= 2 ** 31:
+        raise UsageError("the mesh would have more than 2^31 vertices, beyond 32-bit indices; "
+                         "use a lower --resolution")
+    ids = np.empty(len(piece.verts), dtype=np.int32)  # int32: the faces need no conversion
+    ids[fresh] = np.arange(verts.size, verts.size + int(fresh.sum()), dtype=np.int32)
     ids[seam_rows[known >= 0]] = known[known >= 0]
     new_seam = seam_rows[known < 0]
     seams.add(piece.keys[new_seam], ids[new_seam])
     verts.append(piece.verts[fresh])
-    faces.append(ids[piece.faces].astype(np.int32))
+    faces.append(ids[piece.faces])
