@@ -41,25 +41,37 @@ class _Growing:
 
 
 class _SeamRegistry:
-    """Global ids of the seam vertices met so far, looked up by grid-edge key."""
+    """Global ids of the seam vertices met so far, looked up by grid-edge key.
+
+    Sorted runs of keys, merged like a binary counter (a run merges with the one
+    before it while that one is no larger), so adding is amortised O(log n) per key
+    and a lookup searches a few runs: inserting into one sorted array instead
+    cost O(n) per brick, which grew to seconds at 1024 cells.
+    """
 
     def __init__(self):
-        self.keys = np.zeros(0, dtype=np.int64)
-        self.ids = np.zeros(0, dtype=np.int64)
+        self.runs: list[tuple[np.ndarray, np.ndarray]] = []  # (sorted keys, ids), largest first
 
     def lookup(self, keys: np.ndarray) -> np.ndarray:
         """Global id of each key, or -1 when it has not been seen."""
-        if not len(self.keys):
-            return np.full(len(keys), -1, dtype=np.int64)
-        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        return np.where(self.keys[pos] == keys, self.ids[pos], -1)
+        found = np.full(len(keys), -1, dtype=np.int64)
+        for run_keys, run_ids in self.runs:
+            pos = np.minimum(np.searchsorted(run_keys, keys), len(run_keys) - 1)
+            hit = run_keys[pos] == keys
+            found[hit] = run_ids[pos[hit]]
+        return found
 
     def add(self, keys: np.ndarray, ids: np.ndarray):
+        if not len(keys):
+            return
         order = np.argsort(keys)
-        keys, ids = keys[order], ids[order]
-        at = np.searchsorted(self.keys, keys)
-        self.keys = np.insert(self.keys, at, keys)
-        self.ids = np.insert(self.ids, at, ids)
+        run = (keys[order], ids[order].astype(np.int64))
+        while self.runs and len(self.runs[-1][0]) <= len(run[0]):
+            last_keys, last_ids = self.runs.pop()
+            merged = np.concatenate([last_keys, run[0]])
+            order = np.argsort(merged, kind="stable")
+            run = (merged[order], np.concatenate([last_ids, run[1]])[order])
+        self.runs.append(run)
 
 
 @dataclass
