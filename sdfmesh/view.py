@@ -560,10 +560,13 @@ def error_status(e: SdfmeshError) -> int:
 def run_job(job: dict, last: dict) -> dict:
     result = mesh_for(job, last)
     if job["kind"] == "mesh":
-        from .export import to_trimesh
+        import io
 
-        glb = to_trimesh(result.vertices, result.faces).export(file_type="glb")
-        return {"glb": glb, "summary": mesh_summary(result)}
+        from .export import write_glb
+
+        buffer = io.BytesIO()
+        write_glb(buffer, result.vertices, result.faces)
+        return {"glb": buffer.getvalue(), "summary": mesh_summary(result)}
     if job["kind"] == "export":
         return {"file": export_bytes(result, job["format"]), "summary": mesh_summary(result)}
     if job["kind"] == "compare":
