@@ -82,6 +82,7 @@ class BrickMesh:
     near_values: np.ndarray  # a few samples near the surface and their grid indices,
     near_index: np.ndarray  # for the float32 sign check
     local_keys: np.ndarray | None = None  # brick-local keys for the certificate, until it runs
+    evaluated: int = 0  # SDF evaluations this brick took
     geometry: tuple[float, float, int] = (0.0, 0.0, 0)  # volume, area, zero-area triangles
     max_value: float = 0.0  # the largest |f| at a vertex: how far vertices are from f = 0
     timings: dict[str, float] = field(default_factory=dict)
@@ -218,6 +219,7 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
                       on_seam=np.zeros(0, bool), faces=np.zeros((0, 3), np.int32), topology=None,
                       seam_keys=(np.zeros(0, np.int64),) * 2, near_values=near_values,
                       near_index=near_index + start, timings=timings)
+    piece.evaluated = len(near) + int(near.sum()) * plan.sub ** 3
     if not (float(block.min()) < 0 < float(block.max())):  # sampled, but no surface after all
         return piece
 
@@ -237,6 +239,7 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     timings["mesh"] = time.perf_counter() - clock
     clock = time.perf_counter()
     piece.max_value = float(np.abs(worker.sampler.evaluator.points(piece.verts)).max())
+    piece.evaluated += len(piece.verts)
     timings["measure"] = time.perf_counter() - clock
     return piece
 

@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="full (default): the marching-cubes certificate and manifold3d's "
                         "closedness check; own: the certificate alone; strict: also the general "
                         "edge-sorting check and manifold3d's full Manifold() constructor")
+    m.add_argument("--dask", metavar="local:N|ADDRESS",
+                   help="run the bricks on a Dask cluster: local:N starts N worker processes "
+                        "here, an address such as tcp://127.0.0.1:8786 uses a running scheduler")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
@@ -113,10 +116,24 @@ def cmd_mesh(args) -> int:
     thicken = None
     if args.thicken is not None:
         thicken = "auto" if args.thicken == "auto" else _number("--thicken", args.thicken)
-    result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
-                        max_memory=budget, progress=progress, thicken=thicken,
-                        remove_specks=args.remove_specks, method=args.method, project=args.project,
-                        mesher=args.mesher, threads=args.threads, check=args.check)
+    client = None
+    if args.dask:
+        from .distributed import connect
+
+        client = connect(args.dask)
+        if not args.quiet and getattr(client, "dashboard_link", None):
+            print(f"sdfmesh: Dask dashboard at {client.dashboard_link}", file=sys.stderr)
+    try:
+        result = mesh_scene(scene, resolution=args.resolution, precision=args.precision,
+                            max_memory=budget, progress=progress, thicken=thicken,
+                            remove_specks=args.remove_specks, method=args.method,
+                            project=args.project, mesher=args.mesher, threads=args.threads,
+                            check=args.check, client=client)
+    finally:
+        if client is not None and args.dask.startswith("local:"):
+            cluster = client.cluster
+            client.close()
+            cluster.close()
     failed = None
     try:  # written while manifold3d finishes its check; kept only if the check passes
         result.write(out, force=args.force)

@@ -122,7 +122,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                thicken: float | str | None = None, remove_specks: bool = False,
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
                threads: int | None = None, check: str | None = None,
-               brick: int = bricks.BRICK) -> MeshResult:
+               brick: int = bricks.BRICK, client=None) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     The grid is meshed in bricks of `brick` cells, streamed (only one brick of
@@ -138,7 +138,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     1.5 voxels), so that parts touching at single points (the Sierpinski
     tetrahedron's) join into one printable solid.  remove_specks: drop parts
     smaller than 2 voxels of volume, which sampling leaves at sharp tips; they
-    are counted either way.
+    are counted either way.  client: a distributed.Client; the bricks then run as
+    tasks on its workers (sdfmesh/distributed.py), with the same mesh as a result.
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
@@ -176,7 +177,12 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
                              tie=meshing.TIE_FRACTION * grid.h)
     progress.stage("meshing")
-    streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles, progress=progress.update)
+    if client is None:
+        streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles,
+                                      progress=progress.update)
+    else:
+        streamed = _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles,
+                                    progress)
     for stage_name, seconds in streamed.timings.items():
         watch.timings[stage_name] = seconds
 
@@ -236,7 +242,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "specks": specks,
         "specks_removed": specks_removed,
         "smallest_part_volume": float(volumes.min()) if len(volumes) else None,
-        "evaluations": evaluator.evaluations,
+        "evaluations": evaluator.evaluations + streamed.evaluated_elsewhere,
+        "cluster_workers": None if client is None else len(client.scheduler_info()["workers"]),
         "device": runtime.info.label,
         "timings": watch.finish(),
         "memory_estimate_bytes": estimate,
@@ -248,6 +255,18 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "tree": scene.root.to_dict(),
     }
     return MeshResult(verts, faces, mesh_check, grid, report, pending=finish)
+
+
+def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles, progress):
+    """The bricks as tasks on a Dask cluster; memory checked per worker before any runs."""
+    from . import distributed
+
+    limits = distributed.check_cluster(client)
+    per_brick = triangles / max(1, len(plan_)) * 4  # a brick may hold 4x its share
+    distributed.check_worker_memory(limits, meshing.estimate_peak_bytes(
+        plan_.grid, itemsize, int(per_brick), manifold3d=False, brick=plan_.cells))
+    job = distributed.job_for(root, plan_, precision, mesher)
+    return distributed.mesh_bricks(client, job, len(plan_), triangles, progress=progress.update)
 
 
 def _validate(verts, faces, topology, geometry, centre, check):

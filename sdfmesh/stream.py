@@ -87,6 +87,61 @@ class StreamedMesh:
     geometry: tuple[float, float, int]  # volume, area, zero-area triangles: summed over bricks
     max_value: float  # the largest |f| at a vertex
     timings: dict[str, float] = field(default_factory=dict)
+    evaluated_elsewhere: int = 0  # SDF evaluations made by other processes (cluster workers)
+
+
+class Assembler:
+    """Welds brick meshes into one as they arrive, in any order, and joins their
+    certificates at the end."""
+
+    def __init__(self, bricks: int, triangles_hint: int = 0):
+        self.bricks = bricks
+        self.verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
+        self.faces = _Growing(3, np.int32, triangles_hint + 1024)
+        self.seams = _SeamRegistry()
+        self.topologies, self.seam_keys, self.near_v, self.near_i = [], [], [], []
+        self.timings: dict[str, float] = {}
+        self.sampled = self.meshed = self.zero_area = 0
+        self.volume = self.area = self.max_value = 0.0
+        self.evaluated_elsewhere = 0
+
+    def add(self, piece: BrickMesh | None, elsewhere: bool = False):
+        if piece is None:  # not sampled: it could hold no surface
+            return
+        if elsewhere:
+            self.evaluated_elsewhere += piece.evaluated
+        self.sampled += 1
+        if len(piece.faces):
+            self.meshed += 1
+            clock = time.perf_counter()
+            _append(piece, self.verts, self.faces, self.seams)
+            self.timings["weld"] = self.timings.get("weld", 0.0) + time.perf_counter() - clock
+            if piece.topology is not None:
+                self.topologies.append(piece.topology)
+                self.seam_keys.append(piece.seam_keys)
+            self.volume += piece.geometry[0]
+            self.area += piece.geometry[1]
+            self.zero_area += piece.geometry[2]
+            self.max_value = max(self.max_value, piece.max_value)
+        self.near_v.append(piece.near_values)
+        self.near_i.append(piece.near_index)
+        for stage, seconds in piece.timings.items():
+            self.timings[stage] = self.timings.get(stage, 0.0) + seconds
+
+    def finish(self) -> StreamedMesh:
+        if not self.faces.size:
+            raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
+        clock = time.perf_counter()
+        topology = (certify.combine(self.topologies, self.seam_keys, self.verts.size)
+                    if len(self.topologies) == self.meshed else None)
+        self.timings["certify"] = self.timings.get("certify", 0.0) + time.perf_counter() - clock
+        return StreamedMesh(
+            verts=self.verts.result(), faces=self.faces.result(), topology=topology,
+            bricks=self.bricks, bricks_sampled=self.sampled, bricks_meshed=self.meshed,
+            near_values=np.concatenate(self.near_v) if self.near_v else np.zeros(0),
+            near_index=np.concatenate(self.near_i) if self.near_i else np.zeros((0, 3), int),
+            geometry=(self.volume, self.area, self.zero_area), max_value=self.max_value,
+            timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere)
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
@@ -103,52 +158,17 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
 
     indices = list(range(len(plan)) if indices is None else indices)
     total = len(indices)
-    verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
-    faces = _Growing(3, np.int32, triangles_hint + 1024)
-    seams = _SeamRegistry()
-    topologies, seam_keys, near_v, near_i = [], [], [], []
-    timings: dict[str, float] = {}
-    sampled = meshed = 0
-    volume = area = 0.0
-    zero_area = 0
-    max_value = 0.0
+    assembler = Assembler(total, triangles_hint)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as pool:
         ahead = pool.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
         for n in range(total):
             piece = ahead.result()
             if n + 1 < total:
                 ahead = pool.submit(sample_and_mesh, worker, plan, indices[n + 1])
-            if piece is not None:
-                piece = certify_brick(worker, plan, piece)
-                sampled += 1
-                if len(piece.faces):
-                    meshed += 1
-                    clock = time.perf_counter()
-                    _append(piece, verts, faces, seams)
-                    timings["weld"] = timings.get("weld", 0.0) + time.perf_counter() - clock
-                    if piece.topology is not None:
-                        topologies.append(piece.topology)
-                        seam_keys.append(piece.seam_keys)
-                    volume, area = volume + piece.geometry[0], area + piece.geometry[1]
-                    zero_area += piece.geometry[2]
-                    max_value = max(max_value, piece.max_value)
-                near_v.append(piece.near_values)
-                near_i.append(piece.near_index)
-                for stage, seconds in piece.timings.items():
-                    timings[stage] = timings.get(stage, 0.0) + seconds
+            assembler.add(None if piece is None else certify_brick(worker, plan, piece))
             if progress:
                 progress(n + 1, total)
-    if not faces.size:
-        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
-    clock = time.perf_counter()
-    topology = (certify.combine(topologies, seam_keys, verts.size)
-                if len(topologies) == meshed else None)
-    timings["certify"] = timings.get("certify", 0.0) + time.perf_counter() - clock
-    return StreamedMesh(verts=verts.result(), faces=faces.result(), topology=topology,
-                        bricks=total, bricks_sampled=sampled, bricks_meshed=meshed,
-                        near_values=np.concatenate(near_v) if near_v else np.zeros(0),
-                        near_index=np.concatenate(near_i) if near_i else np.zeros((0, 3), int),
-                        geometry=(volume, area, zero_area), max_value=max_value, timings=timings)
+    return assembler.finish()
 
 
 def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry):
