@@ -12,7 +12,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from . import bricks, codegen, meshers, meshing, stream
-from .errors import UsageError, ValidationError
+from .errors import NothingToMesh, UsageError, ValidationError
 from .export import write_mesh
 from .nodes import Node, Offset
 from .progress import QUIET, Progress
@@ -50,12 +50,12 @@ class MeshResult:
             return
         clock = time.perf_counter()
         finish, self._pending = self._pending, None
-        self._check = finish()
+        self._check, peak = finish()
         timings = self._report["timings"]
         timings["judge_wait"] = time.perf_counter() - clock
         timings["total"] += timings["judge_wait"]
         self._report.update(self._check.as_dict())
-        self._report["peak_memory_bytes"] = peak_memory_bytes()
+        self._report["peak_memory_bytes"] = peak
 
     def write(self, path, force: bool = False):
         """Write the mesh by suffix; a mesh that failed its checks needs force=True."""
@@ -143,6 +143,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
+    memory = MemoryWatch()
     if method not in ("auto", "sparse", "dense"):
         raise UsageError(f"--method: must be auto, sparse or dense, got {method!r}")
     check = check or ("full" if use_manifold3d else "own")
@@ -177,12 +178,15 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
                              tie=meshing.TIE_FRACTION * grid.h)
     progress.stage("meshing")
-    if client is None:
-        streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles,
-                                      progress=progress.update)
-    else:
-        streamed = _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles,
-                                    progress)
+    try:
+        if client is None:
+            streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles,
+                                          progress=progress.update)
+        else:
+            streamed = _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize,
+                                        triangles, progress)
+    except NothingToMesh as e:
+        raise NothingToMesh(_why_nothing(str(e), root, grid, resolution)) from None
     for stage_name, seconds in streamed.timings.items():
         watch.timings[stage_name] = seconds
 
@@ -207,7 +211,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         geometry = (worker.certifier.geometry(verts, faces, plan_.centre) if changed
                     else streamed.geometry)
         mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
-                                                check)
+                                                check, memory)
         max_value = (float(np.abs(evaluator.points(verts)).max()) if changed and len(verts)
                      else streamed.max_value)
         vertex_error = max_value / root.lipschitz() / grid.h
@@ -248,7 +252,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "timings": watch.finish(),
         "memory_estimate_bytes": estimate,
         "triangles_estimate": triangles,
-        "peak_memory_bytes": peak_memory_bytes(),
+        "peak_memory_bytes": memory.peak(),
         "max_vertex_error": float(vertex_error),
         "warnings": warnings,
         "scene": scene.source,
@@ -269,7 +273,7 @@ def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles
     return distributed.mesh_bricks(client, job, len(plan_), triangles, progress=progress.update)
 
 
-def _validate(verts, faces, topology, geometry, centre, check):
+def _validate(verts, faces, topology, geometry, centre, check, memory):
     """The mesh's check so far, a function that completes it, and the parts' volumes.
 
     manifold3d runs in a forked child beside the rest of the job (the
@@ -291,7 +295,11 @@ def _validate(verts, faces, topology, geometry, centre, check):
         volumes = _part_volumes(verts, faces, topology.triangle_part, topology.components, centre)
     if judge is None:
         return result, None, volumes
-    return result, lambda: check_certified(topology, geometry, judge, reference), volumes
+
+    def finish():
+        final = check_certified(topology, geometry, judge, reference)
+        return final, memory.peak(children=judge.private)
+    return result, finish, volumes
 
 
 def _part_volumes(verts, faces, part, parts, centre, chunk=1 << 20):
@@ -344,6 +352,17 @@ def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Nod
     return Offset(root, distance=distance, path="thicken"), distance
 
 
+def _why_nothing(message: str, root: Node, grid: Grid, resolution: int) -> str:
+    """Nothing to mesh, and why, when the scene's features are finer than the grid."""
+    feature = root.smallest_feature()
+    if feature is None or feature >= grid.h:
+        return message
+    need = meshing.resolution_for_feature(feature, grid, resolution)
+    return (f"{message}: the smallest features ({feature:.3g} across) are far under a voxel "
+            f"({grid.h:.3g}), so no sample falls inside them; --resolution {need}, a lower "
+            "fractal level, or --thicken auto (1.5 voxels) would show them")
+
+
 def _feature_warnings(root: Node, grid: Grid, resolution: int) -> list[str]:
     feature = root.smallest_feature()
     if feature is None or feature >= 2 * grid.h:
@@ -353,12 +372,35 @@ def _feature_warnings(root: Node, grid: Grid, resolution: int) -> list[str]:
             f"stays closed but does not show them; --resolution {need} would"]
 
 
-def peak_memory_bytes() -> int:
-    """Peak resident memory of this process plus the private memory of manifold3d's child.
+class MemoryWatch:
+    """Peak resident memory of one call, not of the whole process so far.
 
-    An upper bound on the combined peak (the two need not coincide).  Linux
-    reports ru_maxrss in kibibytes.
+    Linux lets a process reset its high-water mark (writing 5 to
+    /proc/self/clear_refs) and read it back (VmHWM); elsewhere the process-wide
+    ru_maxrss is the best there is.  Children (manifold3d's) add their private
+    memory: an upper bound on the combined peak, since the two need not coincide.
     """
-    from .validate import CHILD_PRIVATE_BYTES
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 + CHILD_PRIVATE_BYTES[0]
+    def __init__(self):
+        try:
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")
+            self.per_call = True
+        except OSError:
+            self.per_call = False
+
+    def peak(self, children: int = 0) -> int:
+        if self.per_call:
+            try:
+                with open("/proc/self/status") as f:
+                    for line in f:
+                        if line.startswith("VmHWM:"):
+                            return int(line.split()[1]) * 1024 + children
+            except OSError:
+                pass
+        return peak_memory_bytes() + children
+
+
+def peak_memory_bytes() -> int:
+    """Peak resident memory of this process so far (Linux reports kibibytes)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

@@ -178,6 +178,7 @@ class _Manifold3dJob:
         import multiprocessing as mp
 
         self._result = None
+        self.private = 0  # the child's own memory (not shared with this process), once known
         try:
             ctx = mp.get_context("fork")
         except ValueError:
@@ -192,8 +193,7 @@ class _Manifold3dJob:
     def result(self):
         if self._result is None:
             try:
-                *self._result, private = self._recv.recv()
-                CHILD_PRIVATE_BYTES[0] = max(CHILD_PRIVATE_BYTES[0], private)
+                *self._result, self.private = self._recv.recv()
             except EOFError:  # the child died (out of memory, say)
                 self._result = ("child process failed", None, None)
             self._proc.join()
@@ -205,10 +205,6 @@ def _manifold3d_child(verts, faces, send, how):
         send.send(_manifold3d(verts, faces, with_memory=True, how=how))
     except Exception as e:  # report, never hang the parent
         send.send((f"error: {e}", None, None, 0))
-
-
-# Memory the manifold3d child used beyond what it shares with this process.
-CHILD_PRIVATE_BYTES = [0]
 
 
 def private_bytes() -> int:

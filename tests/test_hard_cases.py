@@ -1,5 +1,7 @@
 """Hard cases for the mesher, each against a known right answer."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from truth import menger_occupancy, solid_genus
@@ -10,6 +12,7 @@ from sdfmesh import nodes as n
 from sdfmesh.sampling import Evaluator
 
 pytestmark = pytest.mark.device
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 @pytest.mark.parametrize("offset", [0.0, meshing.GRID_OFFSET])
@@ -135,3 +138,21 @@ def test_grazing_rays_at_a_silhouette_hit_or_miss_as_geometry_says():
     err = np.abs(traced.depth[hit] - depth[hit])
     assert np.all(err <= 2 * tolerance / cos_incidence[hit] + 1e-5)
     assert traced.out_of_steps == 0
+
+
+def test_fractals_finer_than_the_grid_say_why_nothing_was_meshed(tmp_path, capsys):
+    from sdfmesh import cli
+
+    code = cli.main(["mesh", str(EXAMPLES / "sierpinski.toml"), "-o", str(tmp_path / "s.stl"),
+                     "--resolution", "256", "--set", "sdf.level=16"])
+    err = capsys.readouterr().err
+    assert code == 2 and "nothing to mesh" in err
+    assert "far under a voxel" in err and "--thicken auto" in err and "--resolution" in err
+    assert "Traceback" not in err
+
+
+def test_peak_memory_is_measured_per_call(mesh):
+    """A small mesh after a large one reports its own peak, not the process's."""
+    big = mesh(n.Menger(level=3), 160)
+    small = mesh(n.Sphere(radius=0.5), 24)
+    assert small.report["peak_memory_bytes"] < big.report["peak_memory_bytes"]
