@@ -128,7 +128,8 @@ def cmd_mesh(args) -> int:
                             max_memory=budget, progress=progress, thicken=thicken,
                             remove_specks=args.remove_specks, method=args.method,
                             project=args.project, mesher=args.mesher, threads=args.threads,
-                            check=args.check, client=client)
+                            check=args.check, client=client,
+                            stream_to=out if client is not None else None)
     finally:
         if client is not None and args.dask.startswith("local:"):
             cluster = client.cluster

@@ -44,6 +44,7 @@ class BrickJob:
     sub: int
     lipschitz: float
     tie: float
+    keep_parts: bool = True  # each triangle's part, for the parts' volumes (not when streaming)
 
     @property
     def key(self) -> str:
@@ -58,12 +59,12 @@ class BrickJob:
                          tie=self.tie)
 
 
-def job_for(root, plan, precision: str, mesher: str) -> BrickJob:
+def job_for(root, plan, precision: str, mesher: str, keep_parts: bool = True) -> BrickJob:
     g = plan.grid
     return BrickJob(tree=root.to_dict(), precision=precision, mesher=mesher,
                     origin=tuple(float(v) for v in g.origin), h=float(g.h),
                     shape=tuple(int(s) for s in g.shape), cells=plan.cells, sub=plan.sub,
-                    lipschitz=float(plan.lipschitz), tie=float(plan.tie))
+                    lipschitz=float(plan.lipschitz), tie=float(plan.tie), keep_parts=keep_parts)
 
 
 _WORKER_CACHE: dict[str, object] = {}  # in each worker process: job key -> BrickMesher
@@ -79,7 +80,7 @@ def run_brick(job: BrickJob, index: int):
     if worker is None:
         root = scene_from_table({"sdf": job.tree}, source="<cluster>").root
         worker = BrickMesher(Evaluator(root, precision=job.precision), mesher=job.mesher,
-                             keep_parts=True)
+                             keep_parts=job.keep_parts)
         _WORKER_CACHE.clear()  # one scene at a time: keep no stale programs
         _WORKER_CACHE[job.key] = worker
     return mesh_brick(worker, job.plan(), index)
@@ -148,7 +149,7 @@ def check_worker_memory(limits: dict, need: int):
 
 
 def mesh_bricks(client, job: BrickJob, bricks: int, triangles_hint: int = 0,
-                progress=None, in_flight: int | None = None):
+                progress=None, in_flight: int | None = None, sink=None):
     """Every brick as a task, at most `in_flight` at a time, welded as they complete."""
     from distributed import as_completed
 
@@ -156,7 +157,7 @@ def mesh_bricks(client, job: BrickJob, bricks: int, triangles_hint: int = 0,
 
     workers = max(1, len(client.scheduler_info()["workers"]))
     in_flight = in_flight or 4 * workers
-    assembler = Assembler(bricks, triangles_hint)
+    assembler = Assembler(bricks, triangles_hint, sink)
     token = f"{time.time_ns():x}"
     submit = lambda i: client.submit(run_brick, job, i, key=f"sdfmesh-brick-{token}-{i}",  # noqa
                                      pure=False, retries=2)

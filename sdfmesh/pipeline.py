@@ -31,9 +31,11 @@ class MeshResult:
     file meanwhile and only lets it replace the target once the verdict is in.
     """
 
-    def __init__(self, vertices, faces, check: MeshCheck, grid: Grid, report: dict, pending=None):
+    def __init__(self, vertices, faces, check: MeshCheck, grid: Grid, report: dict, pending=None,
+                 sink=None):
         self.vertices, self.faces, self.grid = vertices, faces, grid
         self._check, self._report, self._pending = check, report, pending
+        self._sink = sink  # a streamed mesh: already in a temporary file beside its target
 
     @property
     def check(self) -> MeshCheck:
@@ -66,6 +68,8 @@ class MeshResult:
                                       + "; ".join(self._check.problems)
                                       + "); not written (--force writes it anyway)")
 
+        if self._sink is not None:
+            return self._commit_stream(path, verdict)
         if self._pending is None or not self._check.manifold:
             verdict()  # known already: refuse before writing anything
         t = time.perf_counter()
@@ -75,6 +79,20 @@ class MeshResult:
             elapsed = time.perf_counter() - t - self._report["timings"].get("judge_wait", 0.0)
             self._report["timings"]["export"] = elapsed
             self._report["timings"]["total"] += elapsed
+        self._report["output"] = str(out)
+        return out
+
+    def _commit_stream(self, path, verdict):
+        from pathlib import Path
+
+        if Path(path).resolve() != self._sink.path.resolve():
+            raise UsageError(f"this mesh was streamed to {self._sink.path}; it cannot be written "
+                             f"to {path}")
+        t = time.perf_counter()
+        sink, self._sink = self._sink, None
+        out = sink.finish(before_rename=verdict)
+        self._report["timings"]["export"] = self._report["timings"].get("export", 0.0) + (
+            time.perf_counter() - t)
         self._report["output"] = str(out)
         return out
 
@@ -122,7 +140,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                thicken: float | str | None = None, remove_specks: bool = False,
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
                threads: int | None = None, check: str | None = None,
-               brick: int = bricks.BRICK, client=None) -> MeshResult:
+               brick: int = bricks.BRICK, client=None, stream_to=None) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     The grid is meshed in bricks of `brick` cells, streamed (only one brick of
@@ -140,6 +158,10 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     smaller than 2 voxels of volume, which sampling leaves at sharp tips; they
     are counted either way.  client: a distributed.Client; the bricks then run as
     tasks on its workers (sdfmesh/distributed.py), with the same mesh as a result.
+    stream_to: a .stl, .ply or .glb path; the mesh then goes to that file brick by
+    brick and is never held whole (the result has no vertices; result.write(stream_to)
+    makes the file the target once the certificate has passed; manifold3d, which
+    needs the whole mesh, does not run).
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
@@ -150,6 +172,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if check not in CHECKS:
         raise UsageError(f"--check: must be one of {', '.join(CHECKS)}, got {check!r}")
     meshers.check_mesher(mesher)
+    if stream_to is not None:
+        _check_streamable(stream_to, project, remove_specks, check, mesher)
     if threads is not None and threads < 1:
         raise UsageError(f"--threads: must be >= 1, got {threads}")
     precision = precision or scene.mesh.precision
@@ -168,25 +192,35 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     with watch.stage("build"):
         runtime = default_runtime()
         evaluator = Evaluator(root, precision=precision, runtime=runtime, generated=generated)
-        worker = bricks.BrickMesher(evaluator, mesher=mesher, keep_parts=True)
+        worker = bricks.BrickMesher(evaluator, mesher=mesher, keep_parts=stream_to is None)
     with watch.stage("plan"):
         triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
-        estimate = meshing.check_stream_memory(grid, brick, itemsize, budget, triangles,
-                                               judge=check != "own")
+        estimate = meshing.check_stream_memory(grid, brick, itemsize, budget,
+                                               triangles if stream_to is None else 0,
+                                               judge=check != "own" and stream_to is None)
     meshers.set_threads(threads)
     lipschitz = np.inf if method == "dense" else root.lipschitz()
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
                              tie=meshing.TIE_FRACTION * grid.h)
     progress.stage("meshing")
+    sink = None
     try:
+        if stream_to is not None:
+            from .export_stream import MeshStream
+
+            sink = MeshStream(stream_to)
         if client is None:
             streamed = stream.mesh_bricks(plan_, worker, triangles_hint=triangles,
-                                          progress=progress.update)
+                                          progress=progress.update, sink=sink)
         else:
             streamed = _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize,
-                                        triangles, progress)
-    except NothingToMesh as e:
-        raise NothingToMesh(_why_nothing(str(e), root, grid, resolution)) from None
+                                        triangles, progress, sink)
+    except BaseException as e:
+        if sink is not None:
+            sink.abort()
+        if isinstance(e, NothingToMesh):
+            raise NothingToMesh(_why_nothing(str(e), root, grid, resolution)) from None
+        raise
     for stage_name, seconds in streamed.timings.items():
         watch.timings[stage_name] = seconds
 
@@ -222,7 +256,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     progress.done()
     report = {
         **mesh_check.as_dict(),
-        "bounds": [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None,
+        "bounds": _bounds(verts, sink),
+        "streamed_to": None if sink is None else str(sink.path),
         "scene_bounds": [lo.tolist(), hi.tolist()],
         "resolution": resolution,
         "method": "dense" if method == "dense" else "sparse",
@@ -258,10 +293,37 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "scene": scene.source,
         "tree": scene.root.to_dict(),
     }
-    return MeshResult(verts, faces, mesh_check, grid, report, pending=finish)
+    if sink is not None:
+        mesh_check.checks.append("manifold3d skipped: the streamed mesh is never held whole")
+        report["checks"] = mesh_check.checks
+    return MeshResult(verts, faces, mesh_check, grid, report, pending=finish, sink=sink)
 
 
-def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles, progress):
+def _bounds(verts, sink):
+    if sink is not None:
+        return [sink.low.tolist(), sink.high.tolist()]
+    return [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None
+
+
+def _check_streamable(path, project, remove_specks, check, mesher):
+    from pathlib import Path
+
+    if Path(path).suffix.lower() not in (".stl", ".ply", ".glb"):
+        raise UsageError(f"{path}: a mesh streamed to its file (--dask) is written as .stl, "
+                         ".ply or .glb")
+    if project or remove_specks:
+        raise UsageError("--project and --remove-specks need the whole mesh in memory, which a "
+                         "streamed mesh (--dask) never is")
+    if check == "strict":
+        raise UsageError("--check strict needs the whole mesh in memory, which a streamed mesh "
+                         "(--dask) never is; the marching-cubes certificate checks it")
+    if mesher != "flying-edges":
+        raise UsageError("a streamed mesh (--dask) is checked by the marching-cubes certificate, "
+                         "which needs --mesher flying-edges (scikit-image puts some vertices "
+                         "inside cells)")
+
+
+def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles, progress, sink):
     """The bricks as tasks on a Dask cluster; memory checked per worker before any runs."""
     from . import distributed
 
@@ -269,8 +331,9 @@ def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles
     per_brick = triangles / max(1, len(plan_)) * 4  # a brick may hold 4x its share
     distributed.check_worker_memory(limits, meshing.estimate_peak_bytes(
         plan_.grid, itemsize, int(per_brick), manifold3d=False, brick=plan_.cells))
-    job = distributed.job_for(root, plan_, precision, mesher)
-    return distributed.mesh_bricks(client, job, len(plan_), triangles, progress=progress.update)
+    job = distributed.job_for(root, plan_, precision, mesher, keep_parts=sink is None)
+    return distributed.mesh_bricks(client, job, len(plan_), triangles, progress=progress.update,
+                                   sink=sink)
 
 
 def _validate(verts, faces, topology, geometry, centre, check, memory):
@@ -286,7 +349,7 @@ def _validate(verts, faces, topology, geometry, centre, check, memory):
         general = check_mesh(verts, faces, use_manifold3d=check != "own")
         return general, None, meshing.component_volumes(verts, faces)
     judge = None
-    if check != "own" and len(faces):
+    if check != "own" and faces is not None and len(faces):  # a streamed mesh is never held
         judge = _Manifold3dJob(verts, faces, how="construct" if check == "strict" else "merge")
     reference = check_mesh(verts, faces, use_manifold3d=False) if check == "strict" else None
     result = check_certified(topology, geometry, None, reference)

@@ -94,10 +94,14 @@ class Assembler:
     """Welds brick meshes into one as they arrive, in any order, and joins their
     certificates at the end."""
 
-    def __init__(self, bricks: int, triangles_hint: int = 0):
+    def __init__(self, bricks: int, triangles_hint: int = 0, sink=None):
+        """sink: an export_stream.MeshStream that takes every brick's vertices and
+        triangles as they arrive, so the mesh is never held here."""
         self.bricks = bricks
-        self.verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
-        self.faces = _Growing(3, np.int32, triangles_hint + 1024)
+        self.sink = sink
+        hint = 0 if sink is not None else triangles_hint
+        self.verts = _Growing(3, np.float32, hint // 2 + 1024)
+        self.faces = _Growing(3, np.int32, hint + 1024)
         self.seams = _SeamRegistry()
         self.topologies, self.seam_keys, self.near_v, self.near_i = [], [], [], []
         self.timings: dict[str, float] = {}
@@ -114,7 +118,7 @@ class Assembler:
         if len(piece.faces):
             self.meshed += 1
             clock = time.perf_counter()
-            _append(piece, self.verts, self.faces, self.seams)
+            _append(piece, self.verts, self.faces, self.seams, self.sink)
             self.timings["weld"] = self.timings.get("weld", 0.0) + time.perf_counter() - clock
             if piece.topology is not None:
                 self.topologies.append(piece.topology)
@@ -134,9 +138,13 @@ class Assembler:
         clock = time.perf_counter()
         topology = (certify.combine(self.topologies, self.seam_keys, self.verts.size)
                     if len(self.topologies) == self.meshed else None)
+        if self.sink is not None:  # nothing of the mesh is kept here: it is in the file
+            self.verts.data = self.faces.data = None
         self.timings["certify"] = self.timings.get("certify", 0.0) + time.perf_counter() - clock
+        held = self.sink is None
         return StreamedMesh(
-            verts=self.verts.result(), faces=self.faces.result(), topology=topology,
+            verts=self.verts.result() if held else None,
+            faces=self.faces.result() if held else None, topology=topology,
             bricks=self.bricks, bricks_sampled=self.sampled, bricks_meshed=self.meshed,
             near_values=np.concatenate(self.near_v) if self.near_v else np.zeros(0),
             near_index=np.concatenate(self.near_i) if self.near_i else np.zeros((0, 3), int),
@@ -145,7 +153,7 @@ class Assembler:
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
-                progress=None) -> StreamedMesh:
+                progress=None, sink=None) -> StreamedMesh:
     """Mesh every brick of the plan with a bricks.BrickMesher and weld them.
 
     Two bricks are in flight: while one is certified and welded here, the next
@@ -158,7 +166,7 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
 
     indices = list(range(len(plan)) if indices is None else indices)
     total = len(indices)
-    assembler = Assembler(total, triangles_hint)
+    assembler = Assembler(total, triangles_hint, sink)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as pool:
         ahead = pool.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
         for n in range(total):
@@ -171,8 +179,9 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
     return assembler.finish()
 
 
-def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry):
-    """Add one brick's mesh: new vertices get the next ids, seam copies the ids seen."""
+def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry, sink=None):
+    """Add one brick's mesh: new vertices get the next ids, seam copies the ids seen.
+    With a sink the brick goes to the file; only the counts grow here."""
     seam_rows = np.flatnonzero(piece.on_seam)
     known = seams.lookup(piece.keys[seam_rows])
     fresh = np.ones(len(piece.verts), dtype=bool)
@@ -185,5 +194,10 @@ def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegi
     ids[seam_rows[known >= 0]] = known[known >= 0]
     new_seam = seam_rows[known < 0]
     seams.add(piece.keys[new_seam], ids[new_seam])
+    if sink is not None:
+        sink.add(piece.verts[fresh], ids[piece.faces], piece.verts, piece.faces)
+        verts.size += int(fresh.sum())
+        faces.size += len(piece.faces)
+        return
     verts.append(piece.verts[fresh])
     faces.append(ids[piece.faces])

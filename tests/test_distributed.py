@@ -135,3 +135,22 @@ def test_bad_dask_specs_are_refused():
         connect("local:0")
     with pytest.raises(sdfmesh.UsageError, match="expected local:N or a scheduler address"):
         connect("my-cluster")
+
+
+def test_the_cli_streams_a_cluster_mesh_into_the_file(client, tmp_path, capsys):
+    """Through a running scheduler's address, as `dask scheduler` users would: the file holds
+    the same mesh as one process writes, and no temporary file is left."""
+    import trimesh
+
+    from sdfmesh import cli
+
+    out = tmp_path / "m.ply"
+    code = cli.main(["mesh", str(EXAMPLES / "menger.toml"), "-o", str(out), "--resolution", "64",
+                     "--set", "sdf.level=2", "--dask", client.scheduler.address, "-q"])
+    assert code == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["m.ply"]
+    here = sdfmesh.mesh_scene(sdfmesh.load_scene(EXAMPLES / "menger.toml", ["sdf.level=2"]),
+                              resolution=64)
+    mesh = trimesh.load(out, force="mesh", process=False)
+    assert len(mesh.faces) == here.check.triangles and len(mesh.vertices) == here.check.vertices
+    assert mesh.is_watertight and mesh.volume == pytest.approx(here.check.volume, rel=1e-6)
