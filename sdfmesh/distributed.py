@@ -71,7 +71,8 @@ _WORKER_CACHE: dict[str, object] = {}  # in each worker process: job key -> Bric
 
 
 def run_brick(job: BrickJob, index: int):
-    """A task: one brick of the job, meshed and certified on this worker."""
+    """A task: one brick of the job, meshed and certified on this worker, with its index
+    (so that the client can tell which bricks it has, even those without surface)."""
     from .bricks import BrickMesher, mesh_brick
     from .sampling import Evaluator
     from .scene import scene_from_table
@@ -83,7 +84,7 @@ def run_brick(job: BrickJob, index: int):
                              keep_parts=job.keep_parts)
         _WORKER_CACHE.clear()  # one scene at a time: keep no stale programs
         _WORKER_CACHE[job.key] = worker
-    return mesh_brick(worker, job.plan(), index)
+    return index, mesh_brick(worker, job.plan(), index)
 
 
 def worker_version() -> str:
@@ -151,33 +152,50 @@ def check_worker_memory(limits: dict, need: int):
 def mesh_bricks(client, job: BrickJob, bricks: int, triangles_hint: int = 0,
                 progress=None, in_flight: int | None = None, sink=None):
     """Every brick as a task, at most `in_flight` at a time, welded as they complete."""
-    from distributed import as_completed
-
     from .stream import Assembler
 
     workers = max(1, len(client.scheduler_info()["workers"]))
     in_flight = in_flight or 4 * workers
     assembler = Assembler(bricks, triangles_hint, sink)
     token = f"{time.time_ns():x}"
-    submit = lambda i: client.submit(run_brick, job, i, key=f"sdfmesh-brick-{token}-{i}",  # noqa
-                                     pure=False, retries=2)
-    pending = iter(range(bricks))
-    futures = as_completed([submit(i) for _, i in zip(range(in_flight), pending)])
-    done = 0
+    received: set[int] = set()
     try:
-        for future in futures:
-            piece = future.result()
-            future.release()
-            assembler.add(piece, elsewhere=True)
-            done += 1
-            nxt = next(pending, None)
-            if nxt is not None:
-                futures.add(submit(nxt))
-            if progress:
-                progress(done, bricks)
+        missing = list(range(bricks))
+        for attempt in range(3):  # every brick exactly once, whatever the cluster went through
+            _run_all(client, job, missing, token, attempt, in_flight, received, assembler,
+                     progress, bricks)
+            missing = sorted(set(range(bricks)) - received)
+            if not missing:
+                break
+        if missing:
+            raise ClusterError(f"{len(missing)} bricks never came back from the cluster")
     except SdfmeshError:
         raise  # a scene problem found on a worker: as it would be here
     except Exception as e:  # lost scheduler, cancelled tasks, workers gone for good
         raise ClusterError(f"the Dask cluster failed during the run: {type(e).__name__}: {e}; "
                            "nothing was written") from None
     return assembler.finish()
+
+
+def _run_all(client, job, indices, token, attempt, in_flight, received, assembler, progress,
+             bricks):
+    """Submit `indices` as tasks, at most in_flight at a time; add each brick once."""
+    from distributed import as_completed
+
+    def submit(i):
+        return client.submit(run_brick, job, i, key=f"sdfmesh-brick-{token}-{attempt}-{i}",
+                             pure=False, retries=2)
+
+    pending = iter(indices)
+    futures = as_completed([submit(i) for _, i in zip(range(in_flight), pending)])
+    for future in futures:
+        index, piece = future.result()
+        future.release()
+        if index not in received:  # a brick computed twice (a lost worker's) counts once
+            received.add(index)
+            assembler.add(piece, elsewhere=True)
+        nxt = next(pending, None)
+        if nxt is not None:
+            futures.add(submit(nxt))
+        if progress:
+            progress(len(received), bricks)

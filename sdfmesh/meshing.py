@@ -1,4 +1,4 @@
-"""Grid planning and marching cubes.
+"""Grid planning, memory budgets, parts, and the float32 and projection helpers.
 
 The grid covers the scene's bounds plus PAD_CELLS cells on every side, so the
 outermost samples are outside the surface and the mesh closes.  It is shifted by
@@ -43,38 +43,6 @@ def plan_grid(lo, hi, resolution: int, offset: float = GRID_OFFSET) -> Grid:
     return Grid(origin=origin, h=h, shape=tuple(int(c) + 1 for c in cells))
 
 
-def check_outer_layer(values: np.ndarray, grid: Grid):
-    """The surface must not reach the grid's edge, or the mesh would be open."""
-    faces = (values[0], values[-1], values[:, 0], values[:, -1], values[:, :, 0], values[:, :, -1])
-    if all(float(f.min()) > 0 for f in faces):
-        return
-    if float(values.max()) <= 0:
-        raise NothingToMesh("every sample is inside the solid: the surface is outside the bounds, "
-                            "so there is nothing to mesh in these bounds")
-    raise NothingToMesh(
-        "the surface reaches the edge of the grid, so the mesh would be open; the scene's bounds "
-        "are too small for it (give larger [mesh] bounds)")
-
-
-def marching_cubes(values: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of the zero level set, faces outward (SDF negative inside)."""
-    from skimage import measure
-
-    if not (float(values.min()) < 0 < float(values.max())):
-        raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
-    # With "ij" sample order and the default gradient_direction="descent",
-    # scikit-image orients faces outward for negative-inside fields
-    # (tests/test_meshing.py pins this).
-    # No sample is zero (the tie rule), so no vertex sits on a grid node and
-    # triangles cannot collapse; allow_degenerate=False would only double the
-    # time.  The validator still counts zero-area triangles.
-    verts, faces, _normals, _values = measure.marching_cubes(
-        values, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=True)
-    verts = verts.astype(np.float64) + grid.origin
-    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64)
-    return drop_unused_vertices(verts, faces)
-
-
 def drop_unused_vertices(verts: np.ndarray, faces: np.ndarray):
     used = np.zeros(len(verts), dtype=bool)
     used[faces.ravel()] = True
@@ -84,15 +52,12 @@ def drop_unused_vertices(verts: np.ndarray, faces: np.ndarray):
     return verts[used], remap[faces]
 
 
-def grid_bytes(grid: Grid, itemsize: int) -> int:
-    return grid.samples * itemsize
-
-
-# Peak bytes per triangle of streamed meshing, measured on Menger level 3 at 512
-# and 1024 (see README "Measurements"): the welded mesh (float32 vertices, int32
-# faces, about 18 bytes a triangle) with the certificate's per-brick parts and
-# the export's chunks in this process, and manifold3d's MeshGL.merge() in its
-# child (its own copy of the mesh and its edge tables).
+# Peak bytes per triangle of streamed meshing, on the safe side of what was measured
+# on Menger level 3 at 512 and 1024 (about 80 and 47 bytes a triangle in all, README
+# "Measurements"): the welded mesh (float32 vertices, int32 faces, about 18 bytes a
+# triangle), the certificate's per-brick parts and the export's chunks in this
+# process, and manifold3d's MeshGL.merge() in its child (its own copy of the mesh and
+# its edge tables).
 BYTES_PER_TRIANGLE = 40
 BYTES_PER_TRIANGLE_MANIFOLD3D = 75
 BRICK_COPIES = 4  # a brick's samples, Flying Edges' scratch and the NumPy temporaries
@@ -252,16 +217,6 @@ def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> tuple[int, bool]:
 def resolution_for_feature(feature: float, grid: Grid, resolution: int, cells: float = 2.0) -> int:
     """The resolution at which `feature` spans `cells` voxels."""
     return int(math.ceil(resolution * cells * grid.h / feature))
-
-
-def near_surface_samples(values: np.ndarray, h: float, count: int = 200_000, rng=None):
-    """Samples within 2 voxels of the surface (a random subset of at most `count`): their
-    values and their indices in `values`."""
-    flat = values.ravel()
-    near = np.flatnonzero(np.abs(flat) < 2 * h)
-    if len(near) > count:
-        near = (rng or np.random.default_rng(0)).choice(near, count, replace=False)
-    return flat[near].astype(np.float64), np.stack(np.unravel_index(near, values.shape), axis=1)
 
 
 def float32_sign_errors(evaluator_double, near_values: np.ndarray, near_index: np.ndarray,
