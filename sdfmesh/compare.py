@@ -240,14 +240,18 @@ def difference_image(render: RenderResult, raster: Raster, voxel: float,
     return linear_to_srgb8(out)
 
 
-def side_by_side(images: list[np.ndarray], labels: list[str], caption: list[str] = ()) -> np.ndarray:
+def side_by_side(images: list[np.ndarray], labels: list[str], caption: list[str] = (),
+                 warning: str | None = None) -> np.ndarray:
+    """The panels in a row, labelled, with the caption below; a warning goes first, in red."""
     import textwrap
 
     from PIL import Image, ImageDraw
 
     h = max(i.shape[0] for i in images)
     width = sum(i.shape[1] for i in images) + 8 * (len(images) - 1)
-    lines = [w for c in caption for w in textwrap.wrap(c, max(20, width // 6 - 2))]
+    wrap = max(20, width // 6 - 2)
+    alarm = textwrap.wrap(warning, wrap) if warning else []
+    lines = alarm + [w for c in caption for w in textwrap.wrap(c, wrap)]
     gap, top, bottom = 8, 22, 6 + 14 * len(lines)
     canvas = Image.new("RGB", (width, h + top + bottom), (24, 24, 28))
     x = 0
@@ -257,7 +261,8 @@ def side_by_side(images: list[np.ndarray], labels: list[str], caption: list[str]
         draw.text((x + 6, 5), label, fill=(235, 235, 235))
         x += img.shape[1] + gap
     for n, line in enumerate(lines):
-        draw.text((6, top + h + 4 + 14 * n), line, fill=(200, 200, 200))
+        colour = (255, 80, 80) if n < len(alarm) else (200, 200, 200)
+        draw.text((6, top + h + 4 + 14 * n), line, fill=colour)
     return np.asarray(canvas)
 
 
@@ -288,10 +293,12 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
         result = mesh_scene(scene, resolution=resolution)
         verts, faces = result.vertices, result.faces
         report["mesh"] = {k: result.report[k] for k in ("triangles", "manifold", "genus",
-                                                        "components", "max_vertex_error")}
+                                                        "components", "max_vertex_error",
+                                                        "problems")}
+        report["mesh"]["closed"] = result.report["watertight"]
     else:
         verts, faces = (np.asarray(m) for m in mesh)
-        report["mesh"] = {"triangles": int(len(faces))}
+        report["mesh"] = foreign_mesh_report(verts, faces)
     settings = settings or settings_from_table(scene.render)
     camera = camera or make_camera(scene.root, view_from_table(scene.render))
     # Trace to a hundredth of a voxel, so that depth differences are the mesh's, not the
@@ -305,17 +312,44 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
     report["camera"] = {"position": list(camera.position), "target": list(camera.target),
                         "up": list(camera.up), "fov": camera.fov, "width": camera.width,
                         "height": camera.height}
+    report["warnings"] = [w for w in [mesh_warning(report)] if w]
     image = side_by_side([render.rgb, raster.rgb, difference_image(render, raster, voxel)],
-                         ["sphere-traced SDF", "mesh, rasterized (pyvista)", "depth difference"],
+                         ["sphere-traced SDF", "mesh: NOT CLOSED" if not report["mesh"].get(
+                             "closed", True) else "mesh, rasterized (pyvista)", "depth difference"],
                          caption=["depth difference: white equal, blue mesh nearer, red mesh "
                                   "farther (full colour at 2 voxels); magenta: only the SDF is hit, "
-                                  "green: only the mesh.", summary(report)])
+                                  "green: only the mesh.", summary(report)],
+                         warning=mesh_warning(report))
     return Comparison(report=report, image=image, render=render, raster=raster)
+
+
+def foreign_mesh_report(verts, faces) -> dict:
+    """A mesh given from outside is measured as it is, but checked first: its volume
+    error and the Hausdorff figures mean a solid's only where it is a closed manifold."""
+    from .validate import check_mesh
+
+    check = check_mesh(verts, faces, use_manifold3d=False)
+    return {"triangles": int(len(faces)), "closed": check.watertight, "manifold": check.manifold,
+            "boundary_edges": check.boundary_edges, "problems": check.problems,
+            "genus": check.genus, "components": check.components}
+
+
+def mesh_warning(report: dict) -> str | None:
+    """What the figures do not mean, for a mesh that is not a closed manifold."""
+    mesh = report["mesh"]
+    if mesh.get("manifold", True):
+        return None
+    what = "NOT closed" if not mesh.get("closed", True) else "not a manifold"
+    return (f"The mesh is {what}: {'; '.join(mesh.get('problems') or ['see the report'])}. Its "
+            "volume is not a solid's, so the volume error means little, and the Hausdorff and "
+            "RMS figures measure a surface with holes against the SDF's closed one.")
 
 
 def summary(report: dict) -> str:
     i, g = report["image"], report["geometry"]
-    parts = [f"IoU {i['silhouette_iou']:.4f}",
+    flag = mesh_warning(report) and ("mesh NOT closed" if not report["mesh"].get("closed", True)
+                                      else "mesh not a manifold")
+    parts = ([flag] if flag else []) + [f"IoU {i['silhouette_iou']:.4f}",
              f"depth error mean {_fmt(i['depth_error_mean_voxels'])} / max "
              f"{_fmt(i['depth_error_max_voxels'])} voxels",
              f"normals {_fmt(i['normal_error_mean_degrees'])} deg mean",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from .errors import UsageError
 
@@ -57,6 +58,8 @@ def run(args) -> int:
     if args.report:
         payload = json.dumps(result.report, indent=2).encode()
         atomic_write(args.report, lambda f: f.write(payload))
+    for warning in result.report["warnings"]:
+        print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(f"wrote {out}" + (f" and {args.report}" if args.report else "") + ": "
               + summary(result.report))

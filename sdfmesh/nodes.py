@@ -24,6 +24,18 @@ from .errors import SceneError
 REQUIRED = object()
 INF = math.inf
 
+# The limits of a scene.  Everything that walks the tree (validation, bounds,
+# Lipschitz, codegen, the float64 reference, reports) recurses once per level,
+# and each level costs up to four Python frames (copy.deepcopy of the tree in
+# the live view is the deepest); 100 levels stay well inside Python's default
+# recursion limit of 1,000 wherever the call starts (the deepest walk, repr,
+# takes about 525 frames at 100 levels).  Wide trees are fine: children of one
+# structure are evaluated in a loop (codegen.py); 100,000 nodes (50,000
+# translated spheres) are about 14 MB of TOML, and 49,999 spheres meshed in 27 s
+# at resolution 128 on 2 cores.
+MAX_DEPTH = 100
+MAX_NODES = 100_000
+
 
 @dataclass(frozen=True)
 class Param:
@@ -111,6 +123,7 @@ class Node:
     max_children: ClassVar[int | None] = 0
     cl_files: ClassVar[tuple[str, ...]] = ()
     doc: ClassVar[str] = ""
+    origin: str | None = None  # the scene file a root node was read from (scene.py)
 
     def __init__(self, *children: Node, path: str | None = None, **values: Any):
         self.path = path or self.type_name
@@ -130,6 +143,7 @@ class Node:
                 self.values[p.name] = p.default
         self.children = tuple(children)
         self._check_children()
+        self._check_size()
         self.check()
 
     def __getattr__(self, name):
@@ -148,6 +162,18 @@ class Node:
         for c in self.children:
             if not isinstance(c, Node):
                 raise SceneError(f"{self.path}.children", f"must be nodes, got {_show(c)}")
+
+    def _check_size(self):
+        """Depth and node count, kept per node so that any tree, however built, is refused
+        at the node that crosses a limit, before anything walks it."""
+        self.depth = 1 + max((c.depth for c in self.children), default=0)
+        self.node_count = 1 + sum(c.node_count for c in self.children)  # not `size`: a parameter
+        if self.depth > MAX_DEPTH:
+            raise SceneError(self.path, f"nesting deeper than {MAX_DEPTH} levels ({self.depth} "
+                                        "here); merge chains of transforms into one")
+        if self.node_count > MAX_NODES:
+            raise SceneError(self.path, f"{self.node_count:,} nodes, more than the limit of "
+                                        f"{MAX_NODES:,}")
 
     def check(self) -> None:
         """Checks that involve more than one parameter."""
@@ -210,18 +236,21 @@ class Node:
 
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.values.items())
-        kids = ", ".join(repr(c) for c in self.children)
+        kids = ", ".join(map(repr, self.children))  # two frames a level, not five
         return f"{self.type_name}({', '.join(s for s in (kids, args) if s)})"
 
     # -- the DSL: operators build the same tree as a scene file ----------------
+    # A chain of operators is one wide node, not a deep one: `shape = shape | s` in a
+    # loop gives a union of all the shapes (min is associative, so the SDF is the same).
     def __or__(self, other):
-        return Union(self, other)
+        return Union(*_operands(self, Union), *_operands(other, Union))
 
     def __and__(self, other):
-        return Intersection(self, other)
+        return Intersection(*_operands(self, Intersection), *_operands(other, Intersection))
 
     def __sub__(self, other):
-        return Difference(self, other)
+        # (a - b) - c = max(a, -b, -c): the left side only, a - (b - c) is something else.
+        return Difference(*_operands(self, Difference), other)
 
     def translate(self, offset):
         return Translate(self, offset=offset)
@@ -243,6 +272,10 @@ class Node:
 
     def smooth_difference(self, other, k):
         return SmoothDifference(self, other, k=k)
+
+
+def _operands(node, cls) -> tuple[Node, ...]:
+    return node.children if type(node) is cls else (node,)
 
 
 def _box(half) -> tuple[np.ndarray, np.ndarray]:
@@ -417,8 +450,19 @@ class Plane(Node):
 # --------------------------------------------------------------------------
 
 class _Combine(Node):
+    """Children folded into one value: `fold` in NumPy, `cl_fold` ({a}, {b}) in OpenCL.
+
+    The reference folds child by child, so memory stays one array of points
+    however many children there are; the kernel folds in the same way, with
+    the children of one structure in a loop over a table of their numbers
+    (Emitter.reduce in codegen.py).
+    """
+
     min_children = 1
     max_children = None
+    cl_fold: ClassVar[str] = ""
+    ordered: ClassVar[bool] = False  # True where the fold is not associative (smooth blends)
+    cull: ClassVar[bool] = False  # True where children far from a point may be skipped (min)
 
     def lipschitz(self):
         return max(c.lipschitz() for c in self.children)
@@ -426,11 +470,23 @@ class _Combine(Node):
     def is_exact(self):
         return len(self.children) == 1 and self.children[0].is_exact()
 
-    def _child_values(self, p):
-        return [c.reference(p) for c in self.children]
+    def fold(self, acc, value):
+        raise NotImplementedError
 
-    def _child_vars(self, em, pt):
-        return [c.emit(em, pt) for c in self.children]
+    def _folded(self, p, children, acc=None):
+        for c in children:
+            value = c.reference(p)
+            acc = value if acc is None else self.fold(acc, value)
+        return acc
+
+    def reference(self, p):
+        return self._folded(p, self.children)
+
+    def fold_format(self, em) -> str:
+        return self.cl_fold
+
+    def emit(self, em, pt):
+        return em.reduce(self, pt, self.children, self.fold_format(em))
 
 
 def _union_bounds(children, grow=0.0):
@@ -447,31 +503,27 @@ def _intersection_bounds(children):
 class Union(_Combine):
     type_name = "union"
     doc = "union of the children (min)"
+    cl_fold = "fmin({a}, {b})"
+    cull = True
 
-    def reference(self, p):
-        return np.min(self._child_values(p), axis=0)
+    def fold(self, acc, value):
+        return np.minimum(acc, value)
 
     def bounds(self):
         return _union_bounds(self.children)
-
-    def emit(self, em, pt):
-        vs = self._child_vars(em, pt)
-        return em.let(_fold("fmin", vs), self)
 
 
 @register
 class Intersection(_Combine):
     type_name = "intersection"
     doc = "intersection of the children (max)"
+    cl_fold = "fmax({a}, {b})"
 
-    def reference(self, p):
-        return np.max(self._child_values(p), axis=0)
+    def fold(self, acc, value):
+        return np.maximum(acc, value)
 
     def bounds(self):
         return _intersection_bounds(self.children)
-
-    def emit(self, em, pt):
-        return em.let(_fold("fmax", self._child_vars(em, pt)), self)
 
 
 @register
@@ -479,24 +531,20 @@ class Difference(_Combine):
     type_name = "difference"
     doc = "the first child minus the others: max(a, -b, -c, ...)"
     min_children = 2
+    cl_fold = "fmax({a}, -{b})"
+
+    def fold(self, acc, value):
+        return np.maximum(acc, -value)
 
     def reference(self, p):
-        first, *rest = self._child_values(p)
-        return np.max([first] + [-r for r in rest], axis=0)
+        return self._folded(p, self.children[1:], self.children[0].reference(p))
 
     def bounds(self):
         return self.children[0].bounds()
 
     def emit(self, em, pt):
-        first, *rest = self._child_vars(em, pt)
-        return em.let(_fold("fmax", [first] + [f"-{v}" for v in rest]), self)
-
-
-def _fold(fn, args):
-    expr = args[0]
-    for a in args[1:]:
-        expr = f"{fn}({expr}, {a})"
-    return expr
+        first = self.children[0].emit(em, pt)
+        return em.reduce(self, pt, self.children[1:], self.cl_fold, init=first)
 
 
 def _smin(a, b, k):
@@ -504,53 +552,59 @@ def _smin(a, b, k):
     return np.minimum(a, b) - h * h * k * 0.25
 
 
+def smooth_union_reach(children: int) -> float:
+    """How far, in units of k, a fold of smooth_min over `children` values can fall below
+    their minimum.  One blend subtracts h^2 k / 4 with h = 1 - |a - b| / k; when the fold
+    is already D below the minimum, |a - b| >= D, so D grows at most as
+    D -> D + (1 - D)^2 / 4, which never passes 1: k/4 for two children, 0.39 k for three,
+    below k for any number."""
+    if children > 1000:
+        return 1.0  # 0.996 by then, approaching 1 ever more slowly
+    reach = 0.0
+    for _ in range(children - 1):
+        reach += (1.0 - reach) ** 2 / 4.0
+    return reach
+
+
 class _Smooth(_Combine):
-    """Children folded pairwise with a smooth blend: `blend` in NumPy, `cl_blend` in OpenCL."""
+    """Children folded pairwise, in order, with a smooth blend (not associative)."""
 
     min_children = 2
     params = (Param("k", "float", 0.1, low=0, low_open=True, doc="blend radius"),)
     cl_files = ("smooth.cl",)
-    cl_blend: ClassVar[str] = ""  # OpenCL with {a}, {b}, {k}
+    ordered = True
 
     @staticmethod
     def blend(a, b, k):
         raise NotImplementedError
 
-    def reference(self, p):
-        vals = self._child_values(p)
-        acc = vals[0]
-        for v in vals[1:]:
-            acc = self.blend(acc, v, self.k)
-        return acc
+    def fold(self, acc, value):
+        return self.blend(acc, value, self.k)
 
-    def emit(self, em, pt):
-        vs = self._child_vars(em, pt)
-        k = em.param(self.k)
-        acc = vs[0]
-        for v in vs[1:]:
-            acc = em.let(self.cl_blend.format(a=acc, b=v, k=k), self)
-        return acc
+    def fold_format(self, em):
+        # k is read once, before the fold; the braces stay for {a} and {b}.
+        return self.cl_fold.replace("{k}", em.param(self.k))
 
 
 @register
 class SmoothUnion(_Smooth):
     type_name = "smooth_union"
     doc = "union blended over a radius k (polynomial smooth min)"
-    cl_blend = "smooth_min({a}, {b}, {k})"
+    cl_fold = "smooth_min({a}, {b}, {k})"
 
     @staticmethod
     def blend(a, b, k):
         return _smin(a, b, k)
 
     def bounds(self):
-        return _union_bounds(self.children, grow=self.k / 4)
+        return _union_bounds(self.children, grow=self.k * smooth_union_reach(len(self.children)))
 
 
 @register
 class SmoothIntersection(_Smooth):
     type_name = "smooth_intersection"
     doc = "intersection blended over a radius k"
-    cl_blend = "smooth_max({a}, {b}, {k})"
+    cl_fold = "smooth_max({a}, {b}, {k})"
 
     @staticmethod
     def blend(a, b, k):
@@ -564,7 +618,7 @@ class SmoothIntersection(_Smooth):
 class SmoothDifference(_Smooth):
     type_name = "smooth_difference"
     doc = "the first child minus the others, blended over a radius k"
-    cl_blend = "smooth_max({a}, -{b}, {k})"
+    cl_fold = "smooth_max({a}, -{b}, {k})"
 
     @staticmethod
     def blend(a, b, k):

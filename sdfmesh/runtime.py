@@ -5,7 +5,9 @@ PoCL), unless SDFMESH_DEVICE names one ("0:0" for platform 0 device 0, or a part
 of its name).  Built programs are cached in memory per process and on disk by
 pyopencl and PoCL under SDFMESH_CACHE_DIR (default ~/.cache/sdfmesh), so a second
 process skips the ~1 s cold build.  Set SDFMESH_DEBUG=1 to print the generated
-source of every program built.
+source of every program built.  A program that fails to build is saved, with its
+build log, under SDFMESH_FAILED_BUILDS (default: the temp folder), named after
+the scene that produced it.
 """
 
 from __future__ import annotations
@@ -174,9 +176,27 @@ def _numbered(source: str) -> str:
     return "\n".join(f"{i + 1:5d}  {line}" for i, line in enumerate(source.splitlines()))
 
 
+def failed_builds_dir() -> Path:
+    return Path(os.environ.get("SDFMESH_FAILED_BUILDS") or tempfile.gettempdir())
+
+
 def _save_failed(source: str, log: str) -> Path:
-    fd, name = tempfile.mkstemp(prefix="sdfmesh-build-", suffix=".cl")
+    """Save a program that failed to build, headed by the scene that produced it: the
+    scene file and a hash of its tree (also in the file name), or 'no scene'."""
+    from .codegen import describe_program
+
+    described = describe_program(source)
+    scene, tree = described if described else ("no scene (one of sdfmesh's own kernels)", None)
+    folder = failed_builds_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    prefix = f"sdfmesh-build-{tree}-" if tree else "sdfmesh-build-"
+    fd, name = tempfile.mkstemp(prefix=prefix, suffix=".cl", dir=folder)
+    header = (f"/* sdfmesh: this program failed to build; the build log is at the end.\n"
+              f"   scene: {scene.replace('*/', '* /')}\n"
+              + (f"   tree: {tree} (SHA-256 of the node tree and its numbers)\n" if tree else "")
+              + "   Line numbers below count from the #line mark, as in the log. */\n#line 1\n")
     with os.fdopen(fd, "w") as f:
+        f.write(header)
         f.write(source)
         f.write("\n/* build log:\n" + log.replace("*/", "* /") + "\n*/\n")
     return Path(name)

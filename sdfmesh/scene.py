@@ -15,10 +15,16 @@
 `--set PATH=VALUE` edits the parsed table before validation, so an override is
 checked exactly like the file (`--set sdf.children[1].radius=-1` is refused
 with that path).
+
+A scene may nest MAX_DEPTH levels and hold MAX_NODES nodes (nodes.py), in a file
+of at most MAX_FILE_BYTES.  Scenes beyond are refused before anything is built,
+most of them before the TOML is even parsed: a header 3,000 levels deep is
+itself 27 kB, so such a file is 40 MB, and parsing it alone took 25 s.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import tomllib
@@ -27,9 +33,10 @@ from pathlib import Path
 from typing import Any
 
 from .errors import SceneError
-from .nodes import NODE_TYPES, Node, _show
+from .nodes import MAX_DEPTH, MAX_NODES, NODE_TYPES, Node, _show
 
 PRECISIONS = ("float", "double")
+MAX_FILE_BYTES = 64 * 2 ** 20  # a file of MAX_NODES nodes is about 14 MB
 
 
 @dataclass(frozen=True)
@@ -97,6 +104,37 @@ def _mesh_settings(table: Any) -> MeshSettings:
     return MeshSettings(resolution=res, bounds=bounds, precision=precision)
 
 
+def check_tree_size(table: Any, path: str = "sdf") -> None:
+    """Refuse a parsed tree deeper than MAX_DEPTH or larger than MAX_NODES, without
+    recursion and before any node is built (build_node recurses once per level)."""
+    stack = [(table, 1, path)]
+    count = 0
+    while stack:
+        node, depth, where = stack.pop()
+        if depth > MAX_DEPTH:
+            raise SceneError(shorten_path(where), deeper_message(f"{depth:,} here"))
+        count += 1
+        if count > MAX_NODES:
+            raise SceneError(path, f"more than {MAX_NODES:,} nodes; sdfmesh meshes at most "
+                                   f"{MAX_NODES:,}")
+        children = node.get("children") if isinstance(node, dict) else None
+        if isinstance(children, list):
+            stack.extend((c, depth + 1, f"{where}.children[{i}]") for i, c in enumerate(children))
+
+
+def deeper_message(here: str = "") -> str:
+    return (f"nesting deeper than {MAX_DEPTH} levels{f' ({here})' if here else ''}; merge "
+            "chains of transforms (translate inside translate) into one")
+
+
+def shorten_path(path: str, keep: int = 3) -> str:
+    """sdf.children[0].children[0]...children[0] for a path too long to read."""
+    steps = path.split(".")
+    if len(steps) <= 2 * keep:
+        return path
+    return ".".join(steps[:keep]) + "..." + steps[-1]
+
+
 def scene_from_table(data: dict, source: str = "<table>") -> Scene:
     for key in data:
         if key not in ("sdf", "mesh", "render"):
@@ -106,21 +144,58 @@ def scene_from_table(data: dict, source: str = "<table>") -> Scene:
     render = data.get("render", {})
     if not isinstance(render, dict):
         raise SceneError("render", f"must be a table, got {_show(render)}")
-    return Scene(root=build_node(data["sdf"]), mesh=_mesh_settings(data.get("mesh", {})),
-                 render=render, source=source)
+    check_tree_size(data["sdf"])
+    root = build_node(data["sdf"])
+    root.origin = source  # named in saved build failures (codegen.describe_program)
+    return Scene(root=root, mesh=_mesh_settings(data.get("mesh", {})), render=render,
+                 source=source)
+
+
+# A table header, [sdf.children] or [[sdf.children.children]]: its key (an array of numbers
+# on a line of its own has commas, so it is not taken for one).
+_HEADER = re.compile(r"""^[ \t]*\[\[?([\w\-. \t"']*)\]""", re.M)
+# A `type =` key, the one key every node has, in a header table or an inline table.
+_TYPE_KEY = re.compile(r"""(?:^|[{,])[ \t]*["']?type["']?[ \t]*=""", re.M)
+
+
+def check_text_size(text: str, source: str) -> None:
+    """Refuse a scene too deep or too large from its text alone, before parsing it.
+
+    Each level of a [[...children]] header adds a key to it, so a deep scene's
+    headers grow with its depth (and its file with the square of it); every node
+    has a `type =` key, so counting those bounds the nodes."""
+    for m in _HEADER.finditer(text):
+        key = m.group(1).strip()
+        depth = key.count(".") + 1
+        if depth > MAX_DEPTH:
+            line = text.count("\n", 0, m.start()) + 1
+            raise SceneError(shorten_path(re.sub(r"\s+", "", key)),
+                             deeper_message(f"{depth:,} at line {line:,} of {source}"))
+    found = sum(1 for _ in itertools.islice(_TYPE_KEY.finditer(text), MAX_NODES + 1))
+    if found > MAX_NODES:
+        raise SceneError("sdf", f"more than {MAX_NODES:,} nodes (`type =` keys in {source}); "
+                                f"sdfmesh meshes at most {MAX_NODES:,}")
 
 
 def parse_toml(text: str, source: str) -> dict:
+    check_text_size(text, source)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError("", f"{source}: not valid TOML: {e}") from None
+    except RecursionError:  # tomllib recurses once per nested inline table or array
+        raise SceneError("", f"{source}: nesting too deep to read; a scene may nest at most "
+                             f"{MAX_DEPTH} levels (merge chains of transforms into one)") from None
 
 
 def load_scene(path: str | Path, overrides: list[str] = ()) -> Scene:
     """Read, override and validate a scene file."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise SceneError("", f"{path}: {size / 2 ** 20:,.0f} MiB, more than the "
+                                 f"{MAX_FILE_BYTES // 2 ** 20} MiB a scene file may have")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise SceneError("", f"{path}: no such scene file") from None
@@ -150,7 +225,7 @@ def parse_value(text: str) -> Any:
     """A TOML value (3, 0.5, [1, 2, 3], true, "x"); bare words are taken as strings."""
     try:
         return tomllib.loads(f"value = {text}")["value"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         return text
 
 

@@ -520,14 +520,62 @@ class Trajectory:
 
 
 def trajectory_bytes(frames: int, count: int) -> int:
-    return frames * count * 6 * 4
+    """The recording: position and velocity (T, N, 3) float32, step numbers and times (T,)."""
+    return frames * (count * 6 * 4 + 16)
 
 
-def frame_steps(seconds: float, dt: float, record_every: int) -> list[int]:
+def _steps(seconds: float, dt: float) -> int | None:
+    """Steps in `seconds`; None where the count overflows a float (1e300 s in steps of 1e-10)."""
+    ratio = seconds / dt
+    return max(1, round(ratio)) if math.isfinite(ratio) else None
+
+
+def frame_count(seconds: float, dt: float, record_every: int) -> int | None:
+    """len(frame_steps(...)), counted without making the list."""
+    steps = _steps(seconds, dt)
+    if steps is None:
+        return None
+    return steps // record_every + 1 + (1 if steps % record_every else 0)
+
+
+def frame_steps(seconds: float, dt: float, record_every: int) -> np.ndarray:
     """The step numbers recorded: 0, record_every, ... and always the last step."""
-    steps = max(1, round(seconds / dt))
-    marks = list(range(0, steps + 1, record_every))
-    return marks if marks[-1] == steps else marks + [steps]
+    steps = _steps(seconds, dt)
+    marks = np.arange(0, steps + 1, record_every, dtype=np.int64)
+    return marks if marks[-1] == steps else np.append(marks, steps)
+
+
+def check_trajectory_fits(seconds: float, dt: float, record_every: int, count: int,
+                          budget: int | None = None, flags: bool = False) -> int:
+    """The number of frames a recording will have; refused, before anything is allocated,
+    when they do not fit the memory budget, saying what would fit.  flags: word the
+    message with the command line's flags (--seconds, --fps, --balls)."""
+    budget = default_memory_budget() if budget is None else budget
+    frames = frame_count(seconds, dt, record_every)
+    per_frame, fixed = trajectory_bytes(1, count), state_bytes(count)
+    if frames is not None and frames * per_frame + fixed <= budget:
+        return frames
+    fit = max(0, (budget - fixed) // per_frame)
+    longest = _six_digits_down(max(0, fit - 1) * record_every * dt)  # rounded up, it would not fit
+    if flags:
+        name, fewer = f"--seconds {seconds:g}", "fewer --balls"
+        shorter = f"--seconds {longest:g} or less at this --fps and --dt, or "
+    else:
+        name, fewer = "seconds", "fewer spheres"
+        shorter = f"seconds <= {longest:g} at one frame every {record_every * dt:.6g} s, or "
+    what = "more frames than can be counted" if frames is None else f"{frames:,} frames"
+    need = ("more memory than can be counted" if frames is None
+            else f"about {format_bytes(frames * per_frame + fixed)}")
+    raise UsageError(f"{name}: recording {what} of {count:,} spheres needs {need}, more "
+                     f"than the memory budget of {format_bytes(budget)}; {fit:,} frames fit: "
+                     + (shorter if fit >= 2 else "") + fewer)
+
+
+def _six_digits_down(x: float) -> float:
+    if x <= 0:
+        return 0.0
+    step = 10.0 ** (math.floor(math.log10(x)) - 5)
+    return math.floor(x / step) * step
 
 
 def simulate(scene: Scene | Node, balls: Balls, seconds: float,
@@ -538,9 +586,8 @@ def simulate(scene: Scene | Node, balls: Balls, seconds: float,
     _check_number("seconds", seconds, 0.0, math.inf, low_open=True)
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise UsageError(f"record_every: must be a whole number >= 1, got {record_every!r}")
+    check_trajectory_fits(seconds, settings.dt, record_every, balls.count)  # before the list
     marks = frame_steps(seconds, settings.dt, record_every)
-    check_fits(trajectory_bytes(len(marks), balls.count) + state_bytes(balls.count),
-               f"a trajectory of {len(marks):,} frames of {balls.count:,} spheres")
     sim = simulator or Simulator(scene, settings)
     state = balls.copy()
     position = np.empty((len(marks), state.count, 3), np.float32)
@@ -548,11 +595,11 @@ def simulate(scene: Scene | Node, balls: Balls, seconds: float,
     position[0], velocity[0] = state.position, state.velocity
     progress.stage("simulate")
     for k in range(1, len(marks)):
-        sim.advance(state, marks[k] - marks[k - 1], settings.dt)
+        sim.advance(state, int(marks[k] - marks[k - 1]), settings.dt)
         position[k], velocity[k] = state.position, state.velocity
         progress.update(marks[k], marks[-1])
     progress.done()
-    return Trajectory(np.asarray(marks, dtype=np.float64) * settings.dt, position, velocity,
+    return Trajectory(marks.astype(np.float64) * settings.dt, position, velocity,
                       state.radius.copy(), state.mass.copy(), _settings_record(settings))
 
 
@@ -626,7 +673,11 @@ def with_balls(root: Node, position: np.ndarray, radius: np.ndarray) -> Node:
 
     balls = [Translate(Sphere(radius=float(r)), offset=tuple(float(c) for c in p))
              for p, r in zip(position, radius)]
-    return Union(root, *balls)
+    # Into the scene's own union where it has one, so the scene keeps its depth.
+    scene = list(root.children) if type(root) is Union else [root]
+    combined = Union(*scene, *balls)
+    combined.origin = root.origin  # a failed build still names the scene file
+    return combined
 
 
 def render_frames(scene: Scene | Node, track: Trajectory, width: int = 480, height: int = 360,

@@ -66,6 +66,12 @@ def check_args(args):
             raise UsageError(f"--{flag}: must be >= 1, got {getattr(args, flag)}")
     if not args.trajectory and not args.output:
         raise UsageError("nothing to write: give --trajectory F.npz and/or -o F.gif")
+    from .simulate import check_trajectory_fits
+
+    # The recording is held in memory (the GIF is drawn from it too): refuse it before
+    # the scene is even read, as the drop refuses too many --balls.
+    check_trajectory_fits(args.seconds, args.dt, record_every(args.fps, args.dt), args.balls,
+                          flags=True)
     from .export import check_output_path
 
     if args.trajectory:

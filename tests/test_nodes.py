@@ -198,3 +198,51 @@ def test_value_noise_gradient_bound_is_the_true_maximum():
     d /= np.linalg.norm(d, axis=1)[:, None]
     b = a + 1e-4 * d
     assert np.max(np.abs(value_noise(a, 3) - value_noise(b, 3)) / 1e-4) <= NOISE_GRADIENT_BOUND
+
+
+# -- wide and deep trees ----------------------------------------------------------------
+
+@pytest.mark.parametrize("count", [2, 3, 5, 40])
+def test_a_smooth_union_of_many_children_stays_inside_its_bounds(count, rng):
+    """smooth_min folded over n children can fall below their minimum by more than k/4
+    (three coincident spheres reach 0.39 k); the bounds grow by the fold's reach."""
+    k = 0.4
+    node = n.SmoothUnion(*[n.Sphere(radius=0.5)] * count, k=k)
+    lo, hi = node.bounds()
+    span = hi - lo
+    p = rng.uniform(lo - span, hi + span, (40000, 3))
+    outside = np.any((p < lo) | (p > hi), axis=1)
+    assert np.all(node.reference(p[outside]) > 0)
+    # The reach is the worst case: equal values fall by exactly that much.
+    reach = n.smooth_union_reach(count) * k
+    assert node.reference(np.zeros((1, 3)))[0] == pytest.approx(-0.5 - reach)
+    values = rng.uniform(-1, 1, (count, 5000))
+    acc = values[0]
+    for v in values[1:]:
+        acc = n._smin(acc, v, k)
+    assert np.all(values.min(axis=0) - acc <= reach + 1e-12)
+
+
+def test_chains_of_operators_make_one_wide_node_with_the_same_distance(rng):
+    a, b, c = n.Sphere(radius=0.6), n.Box(size=(0.8, 0.4, 1.2)), n.Torus().translate((0.3, 0, 0))
+    p = rng.uniform(-1.5, 1.5, (5000, 3))
+    for flat, nested in (((a | b) | c, n.Union(n.Union(a, b), c)),
+                         (a | (b | c), n.Union(a, n.Union(b, c))),
+                         ((a & b) & c, n.Intersection(n.Intersection(a, b), c)),
+                         ((a - b) - c, n.Difference(n.Difference(a, b), c))):
+        assert len(flat.children) == 3 and flat.depth == 3  # the translated torus is 2 deep
+        assert np.array_equal(flat.reference(p), nested.reference(p))
+    assert len((a - (b - c)).children) == 2  # not associative: kept as written
+
+
+def test_trees_past_the_limits_are_refused_where_they_cross_them():
+    deep = n.Sphere()
+    for _ in range(n.MAX_DEPTH - 1):
+        deep = n.Offset(deep, distance=0.0)
+    assert deep.depth == n.MAX_DEPTH
+    with pytest.raises(n.SceneError, match=f"scale: nesting deeper than {n.MAX_DEPTH} levels"):
+        n.Scale(deep, factor=2.0)
+    sphere = n.Sphere()
+    assert n.Union(*[sphere] * (n.MAX_NODES - 1)).node_count == n.MAX_NODES
+    with pytest.raises(n.SceneError, match=f"union: {n.MAX_NODES + 1:,} nodes, more than the "):
+        n.Union(*[sphere] * n.MAX_NODES)

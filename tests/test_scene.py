@@ -127,3 +127,20 @@ def test_scene_is_never_executed(tmp_path):
     with pytest.raises(SceneError, match="unknown node type"):
         load_scene(path)
     assert not marker.exists()
+
+
+def test_a_file_too_large_to_be_a_scene_is_refused_unread(tmp_path):
+    from sdfmesh.scene import MAX_FILE_BYTES
+
+    path = tmp_path / "huge.toml"
+    with open(path, "wb") as f:  # sparse: no disk is used
+        f.truncate(MAX_FILE_BYTES + 1)
+    with pytest.raises(SceneError, match=f"more than the {MAX_FILE_BYTES // 2 ** 20} MiB"):
+        load_scene(path)
+
+
+def test_the_depth_scan_before_parsing_reads_only_table_headers():
+    # Lines that start with "[" inside a value are not headers, however many dots they hold.
+    numbers = ", ".join(["0.5"] * 200)
+    s = scene(f'[sdf]\ntype = "sphere"\n[render]\nvalues = [\n[{numbers}]\n]\n')
+    assert s.root.radius == 1.0

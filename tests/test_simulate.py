@@ -314,3 +314,14 @@ def test_cli_refuses_to_run_with_nothing_to_write_or_a_bad_suffix(tmp_path):
 def test_a_request_too_large_for_memory_is_refused_before_allocating():
     with pytest.raises(UsageError, match="more than the memory budget"):
         drop(sdfmesh.box(1.0), 10 ** 12)
+
+
+@pytest.mark.parametrize("seconds, dt, every", [(0.25, 1 / 240, 10), (1.0, 0.1, 3), (0.001, 0.01, 1),
+                                                (7.3, 0.01, 7), (2.0, 0.5, 4)])
+def test_the_frames_are_counted_before_they_are_listed(seconds, dt, every):
+    from sdfmesh.simulate import frame_count, frame_steps
+
+    marks = frame_steps(seconds, dt, every)
+    assert frame_count(seconds, dt, every) == len(marks)
+    assert marks[0] == 0 and marks[-1] == max(1, round(seconds / dt))
+    assert np.all(np.diff(marks) <= every) and np.all(np.diff(marks) > 0)
