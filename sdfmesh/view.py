@@ -210,6 +210,8 @@ def parse_json(body: bytes) -> dict:
         data = json.loads(body.decode("utf-8") or "{}", parse_constant=no_constant)
     except (UnicodeDecodeError, ValueError) as e:
         raise RequestError(400, f"the request body is not valid JSON ({e})") from None
+    except RecursionError:  # JSON nested deeper than Python's stack: no scene is that deep
+        raise RequestError(400, "the request body is nested too deeply") from None
     if not isinstance(data, dict):
         raise RequestError(400, "the request body must be a JSON object")
     return data

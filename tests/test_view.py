@@ -223,6 +223,9 @@ def test_nan_and_non_json_are_refused(server):
     status, _, reply = call(server, "POST", "/api/render", raw=b"level=3",
                             headers={"Content-Type": "application/x-www-form-urlencoded"})
     assert status == 415
+    deep = b'{"params": ' + b"[" * 5_000 + b"]" * 5_000 + b"}"  # past Python's stack
+    status, _, reply = call(server, "POST", "/api/render", raw=deep)
+    assert status == 400 and error_of(reply) == "the request body is nested too deeply"
 
 
 @pytest.mark.parametrize("route, body, message", [
