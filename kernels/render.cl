@@ -41,6 +41,7 @@
 #define I_TEX_SEED 7
 #define I_SUPERSAMPLE 8  // n: n x n sub-pixels
 #define I_LIGHTS 9       // number of lights
+#define I_REFINE 10      // 1: move hits onto f = 0 (refine_hit); 0 for a distance estimate
 
 #define LIGHT_STRIDE 8   // kind (0 direction, 1 point), x, y, z, r, g, b, casts shadows (0/1)
 
@@ -83,17 +84,23 @@ inline void clip_to_box(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1
     *t1 = far;
 }
 
+// Where a march stopped: the hit's t and SDF value f, and the last two samples
+// in front of the surface (t_out with f_out > 0, then t_prev, f_prev; f = 0
+// where there is none).  refine_hit() starts from them.
+typedef struct { vreal t, f, t_out, f_out, t_prev, f_prev; } march_end;
+
 // Sphere-trace the live lanes from t0 to t1, stepping d / L so that a shape
 // with L > 1 is never stepped through.  With `exit_first`, a lane that starts
 // inside the solid first marches out of it (the solid around the camera is cut
 // away instead of filling the image) and only then looks for a surface.
-inline vreal trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
-                   __global const real *P, __global const real *S, int max_steps,
-                   vmask *hit, vmask *out_of_steps, vmask *started_inside) {
+inline march_end trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
+                       __global const real *P, __global const real *S, int max_steps,
+                       vmask *hit, vmask *out_of_steps, vmask *started_inside) {
     real inv_l = S[S_INV_L];
     vmask active = live & (t < t1);
     vmask found = (vmask)0;
     vmask inside = (vmask)0;
+    vreal f_hit = 0, t_out = t, f_out = 0, t_prev = t, f_prev = 0;
     for (int i = 0; i < max_steps && any(active); i++) {
         vreal dist = sdf_at(v3fma(d, t, o), P);
         vreal tol = hit_tolerance(t, S);
@@ -103,7 +110,13 @@ inline vreal trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
         }
         // Leaving the solid: keep stepping until clear of its surface.
         inside &= dist < 4 * tol;
+        vmask outside = active & ~inside & (dist > 0);
+        t_prev = where(outside, t_out, t_prev);
+        f_prev = where(outside, f_out, f_prev);
+        t_out = where(outside, t, t_out);
+        f_out = where(outside, dist, f_out);
         vmask now = active & ~inside & (dist < tol);
+        f_hit = where(now, dist, f_hit);
         found |= now;
         active &= ~now;
         vreal step = where(inside, fmax(fabs(dist), tol), dist) * inv_l;
@@ -112,7 +125,82 @@ inline vreal trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
     }
     *hit = found;
     *out_of_steps = active;
-    return t;
+    march_end end = {t, f_hit, t_out, f_out, t_prev, f_prev};
+    return end;
+}
+
+#define REFINE_STEPS 8   // SDF evaluations per hit at most, probes and regula falsi together
+#define MAX_PROBES 6     // of which probes; a ray that finds no crossing by then grazes an outline
+#define REFINE_EPS 1e-3f // a point with |f| < REFINE_EPS * tolerance is on the surface
+
+// The next probe past a, the last sample in front of the surface (f > 0): where
+// the line through the last two such samples meets f = 0 (exact on a flat
+// face), but never past a + f / L + tol.  That first f / L is free of surface
+// (Lipschitz), so only the last tol is unchecked: a probe never passes a
+// crossing by more than the tolerance, whatever L.
+inline vreal probe_after(vreal a, vreal fa, vreal ap, vreal fap, real inv_l,
+                         __global const real *S) {
+    vreal safe = a + fa * inv_l + hit_tolerance(a, S);
+    vreal aimed = a + fa * (a - ap) / (fap - fa);
+    return where((fap > fa) & (a > ap), fmin(aimed, safe), safe);
+}
+
+// Move each hit onto f = 0.  The march stops up to a tolerance in front of the
+// surface (half a pixel's footprint: a third of a voxel in `compare`).  Probes
+// (probe_after) walk on until one lands on the surface or past it; the surface
+// is then bracketed between a sample a with f > 0 and one b with f <= 0, and
+// found by regula falsi (Illinois) between them.  A hit that finds no crossing
+// (a ray grazing the silhouette) keeps the march's t.  Probing and regula falsi
+// share one loop, and so one inlined copy of the scene: each lane takes the
+// step its phase needs.
+//
+// Only for distance bounds.  A distance estimate (the Mandelbulb's) stays small
+// along the ray well past the shell f < tol it is drawn at, and its f = 0 lies
+// deep in the fuzz: half of its hits found it within REFINE_STEPS and half did
+// not, which speckled the picture.
+inline vreal refine_hit(v3 o, v3 d, march_end m, vmask hit, vreal t1,
+                        __global const real *P, __global const real *S) {
+    real inv_l = S[S_INV_L];
+    vmask behind = hit & (m.f <= 0) & (m.f_out > 0);  // the march already crossed
+    vmask probing = hit & (m.f > 0);
+    vmask bracketed = behind, landed = (vmask)0;
+    vreal a = where(behind, m.t_out, m.t), fa = where(behind, m.f_out, m.f);
+    vreal ap = m.t_prev, fap = m.f_prev;
+    vreal b = m.t, fb = m.f, t = m.t;
+    // Illinois weights: an end kept twice in a row has its weight halved, so that
+    // both ends close in (plain regula falsi leaves one end fixed on a convex f).
+    vreal wa = fa, wb = fb;
+    vmask kept_a = (vmask)0, kept_b = (vmask)0;
+    vmask busy = probing | bracketed;
+    for (int i = 0; i < REFINE_STEPS && any(busy); i++) {
+        // wa > 0 >= wb on a bracket; the floor keeps idle lanes (wa = wb) free of NaN.
+        vreal secant = clamp(a + (b - a) * (wa / fmax(wa - wb, (vreal)1e-30f)), a, b);
+        vreal tm = where(probing, probe_after(a, fa, ap, fap, inv_l, S), secant);
+        vreal fm = sdf_at(v3fma(d, tm, o), P);
+        vmask on = busy & (fabs(fm) < REFINE_EPS * hit_tolerance(tm, S));
+        t = where(on, tm, t);
+        landed |= on;
+        vmask front = busy & ~on & (fm > 0), past = busy & ~on & ~(fm > 0);
+        wb = where(bracketed & front & kept_b, wb * 0.5f, wb);
+        wa = where(bracketed & past & kept_a, wa * 0.5f, wa);
+        kept_b = bracketed & front;
+        kept_a = bracketed & past;
+        ap = where(front, a, ap);
+        fap = where(front, fa, fap);
+        a = where(front, tm, a);
+        fa = where(front, fm, fa);
+        wa = where(front, fm, wa);
+        b = where(past, tm, b);
+        fb = where(past, fm, fb);
+        wb = where(past, fm, wb);
+        bracketed |= probing & past;  // a probe past the surface closes the bracket
+        probing &= front & (tm < t1);
+        if (i + 1 >= MAX_PROBES) probing = (vmask)0;
+        busy = (probing | (bracketed & (b - a > 1e-6f * b))) & ~landed;
+    }
+    // Else the root of the line through the bracket's ends, with their true values.
+    vreal root = clamp(a + (b - a) * (fa / fmax(fa - fb, (vreal)1e-30f)), a, b);
+    return where(landed, t, where(bracketed, root, m.t));
 }
 
 // Unit gradient of the SDF by tetrahedral differences: four evaluations at
@@ -244,7 +332,10 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
         vreal t0, t1;
         clip_to_box(o, d, S, &t0, &t1);
         vmask hit, stuck, inside = (vmask)0;
-        vreal t = trace(o, d, t0, t1, live, bounce == 0, P, S, I[I_MAX_STEPS], &hit, &stuck, &inside);
+        march_end end = trace(o, d, t0, t1, live, bounce == 0, P, S, I[I_MAX_STEPS], &hit, &stuck,
+                              &inside);
+        // Depth, normal, shadow rays and reflections all start from the refined point.
+        vreal t = (I[I_REFINE] && any(hit)) ? refine_hit(o, d, end, hit, t1, P, S) : end.t;
         v3 p = v3fma(d, t, o);
         v3 n = any(hit) ? surface_normal(p, hit_tolerance(t, S), P) : v3make(0, 0, 0);
         if (bounce == 0) {

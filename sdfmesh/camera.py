@@ -166,12 +166,34 @@ def frame_bounds(lo, hi, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGH
     Infinite sides are first made finite by `finite_bounds`.
     """
     lo, hi = finite_bounds(lo, hi)
-    target = (lo + hi) / 2 if target is None else np.asarray(target, dtype=float)
+    return frame_points(box_corners(lo, hi), 0.0, width, height, fov, direction, up, target,
+                        position, margin)
+
+
+def frame_points(points, grow: float = 0.0, width: int = DEFAULT_WIDTH,
+                 height: int = DEFAULT_HEIGHT, fov: float = DEFAULT_FOV,
+                 direction=DEFAULT_VIEW_DIRECTION, up=(0.0, 1.0, 0.0), target=None,
+                 position=None, margin: float = 0.92) -> Camera:
+    """A camera that sees every ball of radius `grow` around `points` (N, 3) inside the
+    central `margin` of the image, from the nearest distance that does so.
+
+    The target defaults to the centre of the box around the balls; `direction`
+    and an explicit `position` are as in `frame_bounds`.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    if target is None:
+        target = (points.min(axis=0) + points.max(axis=0)) / 2
+    target = np.asarray(target, dtype=float)
     if position is None:
-        position = target + _framing_distance(lo, hi, target, direction, up, fov, width / height,
-                                              margin) * _unit(direction)
+        position = target + _framing_distance(points - target, grow, direction, up, fov,
+                                              width / height, margin) * _unit(direction)
     return Camera(position=tuple(map(float, position)), target=tuple(map(float, target)),
                   up=tuple(map(float, up)), fov=fov, width=width, height=height)
+
+
+def box_corners(lo, hi) -> np.ndarray:
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])], dtype=float)
 
 
 def _unit(v) -> np.ndarray:
@@ -179,23 +201,67 @@ def _unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _framing_distance(lo, hi, target, direction, up, fov, aspect, margin) -> float:
-    """The least distance D along `direction` from which all corners fit the field of view.
+def _framing_distance(rel, grow, direction, up, fov, aspect, margin) -> float:
+    """The least distance D along `direction` from which all balls fit the field of view.
 
-    A corner c (relative to the target) has view depth D - c.w and lateral offsets
-    c.right, c.up; it fits when |c.right| <= margin tan_x (D - c.w), likewise for up.
+    A ball of radius g at c (relative to the target) has view depth D - c.w and
+    lateral offsets c.right, c.up.  It is inside a side plane of the frustum, of
+    half-angle a, when D - c.w >= |c.right| / tan a + g / sin a; likewise for up.
     """
     w = _unit(direction)
-    probe = Camera(position=tuple(target + w), target=tuple(target), up=tuple(up), fov=fov)
+    probe = Camera(position=tuple(w), target=(0.0, 0.0, 0.0), up=tuple(up), fov=fov)
     right, up_ortho, _ = probe.basis()
     tan_y = math.tan(math.radians(fov) / 2) * margin
     tan_x = tan_y * aspect
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                        for z in (lo[2], hi[2])]) - target
-    along = corners @ w
-    need = along + np.maximum(np.abs(corners @ right) / tan_x, np.abs(corners @ up_ortho) / tan_y)
-    # Never inside the box, whatever the field of view.
-    return float(max(need.max(), 1.05 * along.max(), 1e-6))
+
+    def need(lateral, tan):
+        return np.abs(lateral) / tan + grow * math.sqrt(1 + tan * tan) / tan
+
+    along = rel @ w
+    distance = along + np.maximum(need(rel @ right, tan_x), need(rel @ up_ortho, tan_y))
+    # Never inside what is framed, whatever the field of view.
+    return float(max(distance.max(), 1.05 * (along + grow).max(), 1e-6))
+
+
+def bounded_part(node):
+    """The scene without its unbounded pieces, for framing: a union drops its unbounded
+    children (a floor plane under a sponge), an intersection or a transform keeps what is
+    bounded below it.  None where nothing bounded is left (a lone plane).
+
+    Only leaves are asked for their bounds, so this is linear in the size of the tree.
+    """
+    from .nodes import Difference, SmoothDifference
+
+    if not node.children:
+        lo, hi = node.bounds()
+        return node if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) else None
+    parts = [bounded_part(c) for c in node.children]
+    if all(p is c for p, c in zip(parts, node.children)):
+        return node  # every child is bounded, so the node is
+    if isinstance(node, (Difference, SmoothDifference)):
+        # Only the first child bounds a difference; what is cut away may be anything.
+        if parts[0] is None:
+            return None
+        parts = [parts[0], *node.children[1:]]
+    elif node.max_children is None:
+        # Unions and intersections: a union's bounded children, or the intersection of
+        # the bounded parts (which lies inside the whole).
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            return None
+        if len(parts) < node.min_children:
+            return parts[0]
+    elif any(p is None for p in parts):
+        return None  # a transform of something unbounded
+    return type(node)(*parts, path=node.path, **node.values)
+
+
+def framing_box(root) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The box of the scene's bounded parts, and whether there are any; without any,
+    the scene's bounds made finite by `finite_bounds`."""
+    part = bounded_part(root)
+    lo, hi = (part or root).bounds()
+    return (*finite_bounds(lo, hi), part is not None)
 
 
 # -- validation shared with the render settings ---------------------------------------

@@ -9,7 +9,11 @@
 The tracer (kernels/render.cl) steps each ray by d / L with the scene's
 Lipschitz bound L, so a shape with L > 1 (fBM, warps) is never stepped through.
 A ray is a hit when d < max(hit_tolerance * t, MIN_TOLERANCE) at distance t;
-rays that use up `max_steps` are counted apart from rays that miss.  A camera
+rays that use up `max_steps` are counted apart from rays that miss.  Each hit
+is then moved onto f = 0 by a few more SDF evaluations (bracketing the first
+sign change, never passing it by more than the tolerance): depth, normals,
+shadow rays and reflections start from that point.  (Not for a distance
+estimate such as the Mandelbulb's, drawn at the tolerance as before.)  A camera
 inside the solid is reported, and the solid around it is cut away (each ray
 first marches out of it) rather than drawn as a wall that fills the picture.
 
@@ -27,8 +31,8 @@ from typing import Iterator
 
 import numpy as np
 
-from .camera import (Camera, _show, check_count, check_number, check_vec3, finite_bounds,
-                     frame_bounds)
+from .camera import (Camera, _show, box_corners, check_count, check_number, check_vec3,
+                     finite_bounds, frame_points, framing_box)
 from .codegen import generate
 from .errors import SceneError, UsageError
 from .export import atomic_write, check_output_path
@@ -44,6 +48,7 @@ MAX_SIDE = 32768            # pixels along either side
 MIN_TOLERANCE_SCALE = 1e-5  # the absolute hit tolerance near the camera, times the scene size
 TILE = 4                    # a work-item traces a TILE x TILE block of pixels (16 lanes)
 MAX_LIGHTS = 16
+PROBE_CELLS = 32            # the default camera probes the SDF on 32^3 points to frame the solid
 # Bytes per pixel of one render: rgb 3, depth 4, normals 12, status 1.
 BYTES_PER_PIXEL = 20
 
@@ -277,28 +282,57 @@ def settings_from_table(table: dict) -> RenderSettings:
     return RenderSettings(**{k: v for k, v in table.items() if k not in CAMERA_KEYS})
 
 
-def make_camera(root: Node, view: dict | None = None) -> Camera:
-    """A camera from explicit view values; what is missing frames the scene's bounds."""
+def make_camera(root: Node, view: dict | None = None, runtime: Runtime | None = None) -> Camera:
+    """A camera from explicit view values; what is missing frames the solid (solid_samples):
+    the bounded parts of the scene, as far as a coarse probe of the SDF finds them."""
     view = dict(view or {})
     width = view.pop("width", None) or 800
     height = view.pop("height", None) or 600
     fov = view.pop("fov", None) or 45.0
     up = view.pop("up", None) or (0.0, 1.0, 0.0)
-    lo, hi = root.bounds()
     position, target = view.pop("position", None), view.pop("target", None)
-    if position is not None and target is None:
-        flo, fhi = finite_bounds(lo, hi)
-        target = tuple((flo + fhi) / 2)
-        if np.allclose(target, position):
-            target = tuple(np.asarray(position) - (0.0, 0.0, 1.0))
     if view:
         raise UsageError(f"unknown camera values: {', '.join(view)}")
     try:
-        return frame_bounds(lo, hi, width, height, fov, up=up, target=target, position=position)
+        if position is not None and target is not None:  # the user's view, as it is
+            return Camera(position=position, target=target, up=up, fov=fov, width=width,
+                          height=height)
+        points, grow = solid_samples(root, runtime)
+        if position is not None:
+            target = tuple((points.min(axis=0) + points.max(axis=0)) / 2)
+            if np.allclose(target, position):
+                target = tuple(np.asarray(position) - (0.0, 0.0, 1.0))
+        return frame_points(points, grow, width, height, fov, up=up, target=target,
+                            position=position)
     except SceneError as e:  # name the [render] key (camera = position), not the Camera field
         field_name = e.path.removeprefix("camera.")
         key = "camera" if field_name == "position" else field_name
         raise SceneError(f"render.{key}", e.message) from None
+
+
+def solid_samples(root: Node, runtime: Runtime | None = None,
+                  cells: int = PROBE_CELLS) -> tuple[np.ndarray, float]:
+    """Points of the solid and how far beyond them its surface may reach, for framing.
+
+    Bounds can be loose (the Mandelbulb's box reaches far past the bulb) or infinite (a
+    floor), so the SDF is probed at the centres of a cells^3 grid in the box of the
+    scene's bounded parts (camera.framing_box): the samples inside the solid, each grown
+    by a cell, hold every part of it that the grid resolves (a part thinner than a cell
+    may be missed).  With nothing bounded, or no sample inside, the box's corners are
+    framed instead.
+    """
+    from .sampling import Evaluator
+
+    lo, hi, bounded = framing_box(root)
+    if not bounded:
+        return box_corners(lo, hi), 0.0
+    h = (hi - lo) / cells
+    axes = [lo[a] + (np.arange(cells) + 0.5) * h[a] for a in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    inside = grid[Evaluator(root, runtime=runtime).points(grid) < 0]
+    if not len(inside):
+        return box_corners(lo, hi), 0.0
+    return inside, float(np.linalg.norm(h))
 
 
 # -- results -----------------------------------------------------------------------------
@@ -352,6 +386,9 @@ class Renderer:
         self._kernel = cl.Kernel(self.program, "render")  # fetched once: attribute access rebuilds it
         self._params = self._input(generated.params.astype(np.float32))
         self.lipschitz = float(root.lipschitz())
+        # Hits move onto f = 0 where f is a distance bound; a distance estimate's zero
+        # set lies deep inside the shell it is drawn at (kernels/render.cl: refine_hit).
+        self.refine = root.lipschitz_is_bound()
         lo, hi = root.bounds()
         self.bounds = (np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
         flo, fhi = finite_bounds(lo, hi)
@@ -408,7 +445,8 @@ class Renderer:
         steps = st.max_steps or auto_max_steps(self.lipschitz)
         i = np.array([camera.width, camera.height, steps, SHADOW_MODES.index(st.shadows),
                       st.reflection_depth, int(st.ao), st.texture_octaves if st.texture > 0 else 0,
-                      st.texture_seed, st.supersample, len(st.lights)], dtype=np.int32)
+                      st.texture_seed, st.supersample, len(st.lights), int(self.refine)],
+                     dtype=np.int32)
         lights = np.zeros((max(1, len(st.lights)), 8), dtype=np.float32)  # no empty buffer
         for row, light in zip(lights, st.lights):
             row[0] = 0 if light.direction is not None else 1

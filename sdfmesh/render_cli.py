@@ -6,7 +6,8 @@
     sdfmesh render examples/rock.toml -o spin.gif --frames 48
 
 Each value comes from the flag, else the scene's [render] table, else the
-defaults (a camera framing the scene's bounds).
+defaults (a camera framing the solid: the scene's bounded parts, as a coarse
+probe of the SDF finds them).
 """
 
 from __future__ import annotations
@@ -37,9 +38,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--width", type=int, help="image width in pixels (default 800)")
     r.add_argument("--height", type=int, help="image height in pixels (default 600)")
     r.add_argument("--camera", metavar="X,Y,Z",
-                   help="camera position (default: one that frames the scene's bounds); "
+                   help="camera position (default: one that frames the solid, without "
+                        "unbounded planes); "
                         "write --camera=-3,2,1 when the first number is negative")
-    r.add_argument("--target", metavar="X,Y,Z", help="point looked at (default: the bounds' centre)")
+    r.add_argument("--target", metavar="X,Y,Z", help="point looked at (default: the solid's centre)")
     r.add_argument("--up", metavar="X,Y,Z", help="the direction shown upward (default 0,1,0)")
     r.add_argument("--fov", type=float, help="vertical field of view in degrees (default 45)")
     r.add_argument("--depth", metavar="F.npy",

@@ -1,12 +1,14 @@
 """The sphere tracer against analytic geometry and float64 references.
 
-Every render here is small (at most 64 x 64).  Truth comes from outside the
-tracer: ray-sphere and ray-plane intersections, the shadow and mirror
-geometry worked out by hand, and a dense float64 search along each ray with the
-node's NumPy reference.
+Every render here is small (at most 64 x 64; 160 x 120 for the framing tests).
+Truth comes from outside the tracer: ray-sphere and ray-plane intersections, the
+shadow and mirror geometry worked out by hand, and a dense float64 search along
+each ray with the node's NumPy reference.  tests/test_render_depth.py holds the
+depth to per-pixel truth.
 """
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +16,8 @@ from PIL import Image
 
 import sdfmesh
 from sdfmesh import render_cli
-from sdfmesh.camera import Camera, finite_bounds, frame_bounds
+from sdfmesh.camera import (Camera, bounded_part, box_corners, finite_bounds, frame_bounds,
+                            frame_points, framing_box)
 from sdfmesh.errors import SceneError, SdfmeshError, UsageError
 from sdfmesh.render import (STATUS_MISS, STATUS_OUT_OF_STEPS, Light, RenderSettings,
                             Renderer, check_image_memory, linear_to_srgb8, render,
@@ -107,6 +110,42 @@ def test_unbounded_scenes_get_a_finite_framing_box():
     assert np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and hi[1] == 0 and lo[1] < 0
     cam = frame_bounds([-np.inf] * 3, [np.inf, 0.0, np.inf])
     assert np.all(np.isfinite(cam.position))
+
+
+def test_framing_points_keeps_every_ball_around_them_in_the_picture():
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(200, 3)) * (0.5, 0.2, 0.3) + (1.0, -2.0, 0.5)
+    grow = 0.1
+    cam = frame_points(points, grow, width=90, height=60, fov=35)
+    # Each ball's extreme points along the image's axes project inside the central 92%.
+    right, up, _ = cam.basis()
+    for axis in (right, up):
+        for sign in (1, -1):
+            xy, depth = cam.project(points + sign * grow * axis)
+            assert np.all(depth > 0)
+            assert np.all(np.abs(xy - [45, 30]) <= [45 * 0.92 + 1e-9, 30 * 0.92 + 1e-9])
+    xy, _ = cam.project(points)
+    assert np.max(np.abs(xy - [45, 30]) / [45, 30]) > 0.7  # and tightly
+    # Corners without growth are the old box framing, unchanged.
+    lo, hi = np.array([-1.0, -0.3, -0.7]), np.array([1.0, 0.3, 0.7])
+    assert frame_points(box_corners(lo, hi)) == frame_bounds(lo, hi)
+
+
+def test_the_bounded_part_leaves_out_unbounded_planes():
+    floor = sdfmesh.plane((0.0, 1.0, 0.0), -1.0)
+    ball = sdfmesh.sphere(0.5).translate((0.0, 1.0, 0.0))
+    assert bounded_part(floor) is None and bounded_part(ball) is ball
+    part = bounded_part((ball | floor).translate((2.0, 0.0, 0.0)))
+    assert np.allclose(part.bounds(), ([1.5, 0.5, -0.5], [2.5, 1.5, 0.5]))
+    # A difference is bounded by its first child; what it cuts away may be anything.
+    cut = bounded_part(sdfmesh.difference(ball | floor, floor))
+    assert np.allclose(cut.bounds(), ball.bounds())
+    assert bounded_part(sdfmesh.difference(floor, ball)) is None
+    assert bounded_part(floor & sdfmesh.plane((1.0, 0.0, 0.0), 0.0)) is None
+    lo, hi, bounded = framing_box(ball | floor)
+    assert bounded and np.allclose((lo, hi), ball.bounds())
+    lo, hi, bounded = framing_box(floor)
+    assert not bounded and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
 
 
 def test_orbit_turns_the_camera_about_the_target():
@@ -567,3 +606,123 @@ def test_render_takes_camera_and_settings_from_the_scene_table():
     assert result.rgb.shape == (10, 20, 3)
     assert result.camera.position == (0.0, 0.0, 5.0) and result.camera.target == (0.0, 0.0, 0.0)
     assert result.settings.shadows == "none"
+
+
+# -- framing: the default camera frames the solid, not its loose or unbounded bounds ----------
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+SPONGE_ON_FLOOR = """\
+[sdf]
+type = "union"
+
+[[sdf.children]]
+type = "menger"
+level = 2
+
+[[sdf.children]]
+type = "plane"
+normal = [0.0, 1.0, 0.0]
+offset = -1.0
+"""
+
+
+def sponge_on_floor_file(tmp_path):
+    """A level-2 sponge on [-1, 1]^3 standing on the half-space y <= -1."""
+    from sdfmesh.scene import parse_toml
+
+    table = parse_toml(SPONGE_ON_FLOOR, "floor.toml")
+    root = scene_from_table(table).root
+    lo, hi = root.bounds()
+    assert root.type_name == "union" and np.all(np.isinf(lo)) and np.isinf(hi[0])  # unbounded
+    path = tmp_path / "floor.toml"
+    path.write_text(SPONGE_ON_FLOOR)
+    return path
+
+
+def rendered_depth(tmp_path, scene, *flags, width=160, height=120):
+    out, depth = tmp_path / "x.png", tmp_path / "d.npy"
+    assert run_cli(scene, "-o", out, "--width", width, "--height", height, "--depth", depth,
+                   "--shadows", "none", "-q", *flags) == 0
+    assert Image.open(out).size == (width, height)
+    return np.load(depth)
+
+
+def assert_framed(mask, share=0.6, off_centre=0.04):
+    """The object's pixels are centred, fill a fair share of the picture and are not cut off."""
+    h, w = mask.shape
+    rows, cols = np.nonzero(mask)
+    assert rows.size > 0
+    centre = np.array([(cols.mean() + 0.5) / w - 0.5, (rows.mean() + 0.5) / h - 0.5])
+    assert np.all(np.abs(centre) <= off_centre), f"centroid off the centre by {centre}"
+    span = max(rows.max() - rows.min() + 1, (cols.max() - cols.min() + 1)) / min(h, w)
+    assert span >= share, f"the object spans {span:.0%} of the smaller side"
+    assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), \
+        "the object is cut off at the image's edge"
+
+
+def sponge_pixels(cam, depth):
+    """The pixels that show the sponge on [-1, 1]^3 and not the floor y = -1, for an image
+    rendered with camera `cam`.  Checked: the floor's pixels outside the sponge's box are
+    at the ray-plane distance, which they are only if `cam` is the camera used."""
+    o, dirs = cam.rays()
+    p = o + depth[..., None] * dirs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = (-1.0 - o[..., 1]) / dirs[..., 1]
+        in_box = np.all(np.abs(p) <= 1.05, axis=-1)  # and the hits grazing its outline
+    floor = np.isfinite(depth) & ~in_box
+    near = floor & (t_floor < 2 * np.linalg.norm(cam.position))  # not grazing the floor
+    assert near.sum() > 1000 and np.allclose(depth[near], t_floor[near], rtol=1e-4)
+    return in_box & ~(np.abs(depth - t_floor) <= 1e-4 * t_floor)  # the floor through a hole
+
+
+@device
+def test_the_default_camera_sees_all_of_the_solid_and_keeps_a_given_position_or_target():
+    from sdfmesh.render import make_camera
+
+    # Two balls, the small one (wider than a probe cell, 0.065) far off in a corner.
+    node = sdfmesh.sphere(0.6).translate((0.2, 0.1, 0.0)) | sdfmesh.sphere(0.1).translate(
+        (1.5, 1.5, 1.5))
+    cam = make_camera(node, {"width": 64, "height": 48})
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(2000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    for centre, r in (((0.2, 0.1, 0.0), 0.6), ((1.5, 1.5, 1.5), 0.1)):
+        xy, depth = cam.project(np.asarray(centre) + r * u)
+        assert np.all(depth > 0) and np.all((xy >= 0) & (xy <= [64, 48]))
+    placed = make_camera(node, {"position": (0.0, 0.0, 6.0)})
+    assert placed.position == (0.0, 0.0, 6.0)
+    aimed = make_camera(node, {"target": (0.2, 0.1, 0.0)})
+    assert aimed.target == (0.2, 0.1, 0.0)
+
+
+@device
+def test_cli_frames_the_mandelbulb_and_not_its_loose_bounds(tmp_path):
+    d = rendered_depth(tmp_path, EXAMPLES / "mandelbulb.toml")
+    assert_framed(np.isfinite(d))
+
+
+@device
+def test_cli_frames_a_sponge_standing_on_an_unbounded_floor(tmp_path):
+    from sdfmesh.render import make_camera
+    from sdfmesh.scene import load_scene
+
+    scene = sponge_on_floor_file(tmp_path)
+    d = rendered_depth(tmp_path, scene)
+    # The CLI's camera, to place each pixel's hit in 3D.  It is checked below
+    # against the floor: if the CLI had used another camera, the floor's depth
+    # would not be the ray-plane distance of these rays.
+    cam = make_camera(load_scene(scene).root, {"width": 160, "height": 120})
+    assert_framed(sponge_pixels(cam, d))
+
+
+@device
+def test_cli_explicit_camera_and_target_win_over_the_framing(tmp_path):
+    scene = sponge_on_floor_file(tmp_path)
+    d = rendered_depth(tmp_path, scene, "--camera", "0.5,2,6", "--target", "0,-1,0", "--fov", 50)
+    cam = Camera(position=(0.5, 2.0, 6.0), target=(0.0, -1.0, 0.0), fov=50, width=160, height=120)
+    assert sponge_pixels(cam, d).sum() > 100
+    _, dirs = cam.rays()
+    # The target is seen at the image's centre: the centre rays point at (0, -1, 0).
+    centre_ray = dirs[59:61, 79:81].mean(axis=(0, 1))
+    to_target = np.subtract((0.0, -1.0, 0.0), cam.position)
+    assert np.dot(centre_ray / np.linalg.norm(centre_ray), to_target / np.linalg.norm(to_target)) \
+        > 0.9999
