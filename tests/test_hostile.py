@@ -113,8 +113,9 @@ def nested_clusters(path, cells=(7, 6, 6), per=80, seed=14):
     lines = ['[sdf]\ntype = "union"\n']
     for i in rng.permutation(len(spheres)):
         c, r = spheres[i]
-        lines.append(f'[[sdf.children]]\ntype = "translate"\noffset = [{c[0]!r}, {c[1]!r}, '
-                     f'{c[2]!r}]\n[[sdf.children.children]]\ntype = "sphere"\nradius = {r!r}\n')
+        x, y, z, r = (float(v) for v in (*c, r))  # plain floats: NumPy's repr is not TOML
+        lines.append(f'[[sdf.children]]\ntype = "translate"\noffset = [{x!r}, {y!r}, '
+                     f'{z!r}]\n[[sdf.children.children]]\ntype = "sphere"\nradius = {r!r}\n')
     path.write_text("\n".join(lines))
     return len(spheres), len(big), 4 / 3 * np.pi * np.sum(big ** 3)
 
