@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import pickle
-import resource
 import sys
 import tempfile
 import time
@@ -23,8 +22,20 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
+def reset_peak():
+    """Start a worker's high-water mark afresh (workers forked from the client inherit its
+    ru_maxrss, which would hide their own peak)."""
+    from sdfmesh.pipeline import MemoryWatch
+
+    MemoryWatch()
+
+
 def worker_peak() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    from sdfmesh.pipeline import MemoryWatch
+
+    watch = MemoryWatch.__new__(MemoryWatch)
+    watch.per_call = True
+    return watch.peak()
 
 
 def run(resolution: int, client, folder: Path) -> dict:
@@ -32,6 +43,8 @@ def run(resolution: int, client, folder: Path) -> dict:
 
     scene = sdfmesh.load_scene(HERE.parent / "examples" / "menger.toml")
     out = folder / f"menger-{resolution}.ply"
+    if client is not None:
+        client.run(reset_peak)
     start = time.perf_counter()
     result = sdfmesh.mesh_scene(scene, resolution=resolution, check="own", client=client,
                                 stream_to=out)
