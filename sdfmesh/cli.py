@@ -173,7 +173,8 @@ def _number(flag: str, text: str) -> float:
 
 def cmd_info(args) -> int:
     from .codegen import generate
-    from .meshing import estimate_peak_bytes, format_bytes
+    from .meshing import (BYTES_PER_TRIANGLE, BYTES_PER_TRIANGLE_MANIFOLD3D, estimate_peak_bytes,
+                          format_bytes)
     from .pipeline import plan, scene_bounds
     from .runtime import choose_device, list_devices
     from .scene import load_scene
@@ -197,8 +198,9 @@ def cmd_info(args) -> int:
         grid = plan(scene)
         itemsize = 8 if scene.mesh.precision == "double" else 4
         print(f"grid      resolution {scene.mesh.resolution}: {grid.shape[0]}x{grid.shape[1]}x"
-              f"{grid.shape[2]} samples, voxel {grid.h:.6g}, about "
-              f"{format_bytes(estimate_peak_bytes(grid, itemsize))} to mesh")
+              f"{grid.shape[2]} samples, voxel {grid.h:.6g}; meshing holds one brick "
+              f"({format_bytes(estimate_peak_bytes(grid, itemsize))}) and the mesh (about "
+              f"{BYTES_PER_TRIANGLE + BYTES_PER_TRIANGLE_MANIFOLD3D} bytes a triangle)")
     except SdfmeshError as e:
         print(f"grid      {e}")
     try:
@@ -212,11 +214,17 @@ def _vec(v) -> str:
     return ", ".join(f"{x:.6g}" for x in v)
 
 
+TREE_CHILDREN_SHOWN = 8  # a union of 20,000 spheres is not 40,000 lines of output
+
+
 def _print_tree(node, indent):
     values = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in node.values.items())
     print(f"{indent}{node.type_name}({values})  L={node.lipschitz():.4g}")
-    for c in node.children:
+    for c in node.children[:TREE_CHILDREN_SHOWN]:
         _print_tree(c, indent + "  ")
+    hidden = len(node.children) - TREE_CHILDREN_SHOWN
+    if hidden > 0:
+        print(f"{indent}  ... and {hidden:,} more children")
 
 
 def cmd_devices(args) -> int:

@@ -213,3 +213,13 @@ def test_interrupt_exits_130_and_says_so(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(cli.COMMANDS, "mesh", interrupted)
     assert cli.main(["mesh", str(EXAMPLES / "menger.toml"), "-o", str(tmp_path / "m.stl")]) == 130
     assert "interrupted" in capsys.readouterr().err
+
+
+def test_info_summarises_a_wide_union(tmp_path, capsys):
+    spheres = "".join(f'[[sdf.children]]\ntype = "sphere"\nradius = {0.1 + 0.001 * i}\n'
+                      for i in range(50))
+    path = tmp_path / "wide.toml"
+    path.write_text('[sdf]\ntype = "union"\n' + spheres)
+    assert run("info", path) == 0
+    out = capsys.readouterr().out
+    assert out.count("sphere(") == 8 and "... and 42 more children" in out
