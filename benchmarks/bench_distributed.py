@@ -31,11 +31,9 @@ def reset_peak():
 
 
 def worker_peak() -> int:
-    from sdfmesh.pipeline import MemoryWatch
+    from sdfmesh.pipeline import high_water_mark
 
-    watch = MemoryWatch.__new__(MemoryWatch)
-    watch.per_call = True
-    return watch.peak()
+    return high_water_mark()
 
 
 def run(resolution: int, client, folder: Path) -> dict:

@@ -269,7 +269,7 @@ inline int find_root(__global volatile int *label, int x) {
 // Union-find over triangles joined by twins: hook the larger root under the smaller,
 // retrying until the two share a root (one pass suffices: each union completes).
 __kernel void label_hook(__global const int *twin, const int n_tri,
-                         __global volatile int *label, __global int *changed) {
+                         __global volatile int *label) {
     int t = get_global_id(0);
     if (t >= n_tri) return;
     for (int e = 0; e < 3; e++) {
@@ -280,10 +280,7 @@ __kernel void label_hook(__global const int *twin, const int n_tri,
             int rt = find_root(label, t), ru = find_root(label, u);
             if (rt == ru) break;
             int high = max(rt, ru), low = min(rt, ru);
-            if (atomic_cmpxchg(&label[high], high, low) == high) {
-                *changed = 1;
-                break;
-            }
+            if (atomic_cmpxchg(&label[high], high, low) == high) break;
         }
     }
 }
@@ -305,7 +302,8 @@ typedef float3 acc3;
 #endif
 
 // Signed volume (about `centre`, which keeps the sums well conditioned), area and
-// zero-area triangles; GEOMETRY_CHUNK triangles per work-item, one partial sum each.
+// zero-area triangles; GEOMETRY_CHUNK triangles per work-item, one partial sum each
+// (work-items past the last triangle write zeros: the launch is whole work-groups).
 __kernel void mesh_geometry(__global const int *faces, __global const float *verts,
                             const int n_tri, const float cx, const float cy, const float cz,
                             __global acc *volume, __global acc *area, __global int *zero_area) {

@@ -73,29 +73,6 @@ __kernel void sample_points(__global real *out, __global const real *P,
     vstore_real(scene_sdf(x, y, z, P), g, out);
 }
 
-// Bricks of a grid: brick b covers samples start[b] .. start[b] + n - 1 on each
-// axis (n = brick cells + 1, so neighbouring bricks share their faces).  The
-// output is (bricks, n, n, n), z fastest; samples past the grid's end are
-// computed like any other and cropped on the host.  The tie rule is the dense
-// kernel's, so a brick's samples equal the dense grid's bit for bit.
-__kernel void sample_bricks(__global real *out, __global const real *P,
-                            __global const int *start, const int n,
-                            const real ox, const real oy, const real oz,
-                            const real h, const real tie,
-                            const real shift_x, const real shift_y, const real shift_z) {
-    int row = get_global_id(0);         // brick * n * n + local i * n + local j
-    int kb = get_global_id(1) * LANES;
-    int brick = row / (n * n);
-    int i = start[3 * brick] + (row / n) % n;
-    int j = start[3 * brick + 1] + row % n;
-    int k0 = start[3 * brick + 2] + kb;
-    vreal x = (vreal)(ox + h * i);
-    vreal y = (vreal)(oy + h * j);
-    vreal z = oz + h * convert_vreal(k0 + LANE_INDEX);
-    vreal d = grid_sample(x, y, z, i, j, k0 + LANE_INDEX, P, tie, shift_x, shift_y, shift_z);
-    store_lanes(out + (size_t)row * n + kb, d, n - kb);
-}
-
 // One brick of a grid, pruned: the brick is cut into sub-bricks of `sub` cells
 // (a multiple of LANES, so a work-item's 16 samples lie in one sub-brick along
 // k); a sub-brick with near[s] == 0 cannot hold surface (|f(centre)| exceeds L

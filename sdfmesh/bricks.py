@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import certify, meshers
-from .errors import NonFiniteError, NothingToMesh
-from .sampling import LANES, TIE_SHIFT, Evaluator, Grid
+from .errors import NothingToMesh
+from .sampling import LANES, TIE_SHIFT, Evaluator, Grid, raise_first_non_finite
 
 BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
 SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
@@ -143,18 +143,14 @@ class BrickSampler:
         cl.enqueue_copy(queue, out, out_b)
         cl.enqueue_copy(queue, bad, bad_b)
         if bad[0] != np.iinfo(np.int32).max:
-            _report_non_finite(out, start, grid)
+            raise_first_non_finite(out, start, grid)
         ev.evaluations += int(near.sum()) * plan.sub ** 3
         return out
 
 
-def _report_non_finite(block, start, grid):
-    bad = np.argwhere(~np.isfinite(block))[0]
-    index = tuple(int(v) for v in start + bad)
-    pos = grid.position(index)
-    raise NonFiniteError(
-        f"the SDF is {block[tuple(bad)]} at grid sample {index}, position "
-        f"({pos[0]:.6g}, {pos[1]:.6g}, {pos[2]:.6g}); nothing was meshed")
+def _surface_at_the_edge() -> NothingToMesh:
+    return NothingToMesh("the surface reaches the edge of the grid, so the mesh would be open; "
+                         "the scene's bounds are too small for it (give larger [mesh] bounds)")
 
 
 def _check_grid_boundary(block, start, grid):
@@ -167,24 +163,18 @@ def _check_grid_boundary(block, start, grid):
         if start[axis] + block.shape[axis] - 1 == last[axis]:
             sides.append(np.take(block, -1, axis=axis))
         if any(float(s.min()) <= 0 for s in sides):
-            raise NothingToMesh("the surface reaches the edge of the grid, so the mesh would be "
-                                "open; the scene's bounds are too small for it (give larger "
-                                "[mesh] bounds)")
+            raise _surface_at_the_edge()
 
 
 class BrickMesher:
     """Everything one process needs to mesh bricks: sampler, mesher, certificate kernels."""
 
-    def __init__(self, evaluator: Evaluator, mesher: str = "flying-edges", certify_bricks=True,
-                 keep_parts: bool = False):
+    def __init__(self, evaluator: Evaluator, mesher: str = "flying-edges", keep_parts: bool = False):
         self.sampler = BrickSampler(evaluator)
         self.mesher = meshers.check_mesher(mesher)
-        self.certifier = certify.Certifier(evaluator.runtime) if certify_bricks else None
+        self.certifier = certify.Certifier(evaluator.runtime)
         self.keep_parts = keep_parts
         self.rng = np.random.default_rng(0)
-
-    def __call__(self, plan: BrickPlan, index: int) -> BrickMesh | None:
-        return mesh_brick(self, plan, index)
 
 
 def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
@@ -200,15 +190,15 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     certificate's, so two bricks can be in flight at once (stream.py)."""
     timings = {}
     clock = time.perf_counter()
+    evaluator = worker.sampler.evaluator
+    evaluated_before = evaluator.evaluations
     grid = plan.grid
     start = plan.start(index)
     near, centre_values, counts = worker.sampler.near(plan, index)
     touches_edge = bool(np.any(start == 0) or np.any(start + plan.samples(index) == grid.shape))
     if not near.any():
         if touches_edge and np.any(centre_values < 0):
-            raise NothingToMesh("the surface reaches the edge of the grid, so the mesh would be "
-                                "open; the scene's bounds are too small for it (give larger "
-                                "[mesh] bounds)")
+            raise _surface_at_the_edge()
         return None
     block = worker.sampler.sample(plan, index, near, centre_values, counts)
     timings["sample"] = time.perf_counter() - clock
@@ -219,7 +209,7 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
                       on_seam=np.zeros(0, bool), faces=np.zeros((0, 3), np.int32), topology=None,
                       seam_keys=(np.zeros(0, np.int64),) * 2, near_values=near_values,
                       near_index=near_index + start, timings=timings)
-    piece.evaluated = len(near) + int(near.sum()) * plan.sub ** 3
+    piece.evaluated = evaluator.evaluations - evaluated_before
     if not (float(block.min()) < 0 < float(block.max())):  # sampled, but no surface after all
         return piece
 
@@ -238,8 +228,8 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     piece.local_keys = certify.pack_keys(node, axis) if on_edge.all() else None
     timings["mesh"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    piece.max_value = float(np.abs(worker.sampler.evaluator.points(piece.verts)).max())
-    piece.evaluated += len(piece.verts)
+    piece.max_value = float(np.abs(evaluator.points(piece.verts)).max())
+    piece.evaluated = evaluator.evaluations - evaluated_before
     timings["measure"] = time.perf_counter() - clock
     return piece
 
@@ -249,7 +239,7 @@ def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
 
     The certificate needs every vertex on a grid edge; without it (scikit-image's
     vertices inside ambiguous cells) the general check judges the whole mesh."""
-    if worker.certifier is None or not len(piece.faces):
+    if not len(piece.faces):
         return piece
     clock = time.perf_counter()
     if piece.local_keys is not None:

@@ -202,8 +202,7 @@ class Certifier:
         """Connected parts over triangles joined by twins: one hooking pass, then every
         label pointed at its root."""
         label = self._buffer(np.arange(nf, dtype=np.int32))
-        changed = self._buffer(nbytes=4, fill=0)
-        self._run("label_hook", nf, twin, np.int32(nf), label, changed)
+        self._run("label_hook", nf, twin, np.int32(nf), label)
         self._run("label_compress", nf, np.int32(nf), label)
         return label
 
@@ -214,28 +213,20 @@ class Certifier:
         if not nf:
             return 0.0, 0.0, 0
         acc = np.float64 if self.runtime.info.double else np.float32
-        groups = -(-nf // GEOMETRY_CHUNK)
+        groups = max(GROUP, -(-nf // GEOMETRY_CHUNK // GROUP) * GROUP)  # whole work-groups
         faces_b = self._buffer(np.asarray(faces, dtype=np.int32))
         verts_b = self._buffer(np.asarray(verts, dtype=np.float32))
         volume = self._buffer(nbytes=np.dtype(acc).itemsize * groups)
         area = self._buffer(nbytes=np.dtype(acc).itemsize * groups)
         zeros = self._buffer(nbytes=4 * groups)
         centre = [np.float32(c) for c in centre]
-        self._run_exact("mesh_geometry", groups, faces_b, verts_b, np.int32(nf), *centre,
-                        volume, area, zeros)
+        self._run("mesh_geometry", groups, faces_b, verts_b, np.int32(nf), *centre,
+                  volume, area, zeros)
         out = [np.empty(groups, dtype=acc), np.empty(groups, dtype=acc), np.empty(groups, np.int32)]
         for host, dev in zip(out, (volume, area, zeros)):
             cl.enqueue_copy(self.queue, host, dev)
         return float(out[0].sum(dtype=np.float64)), float(out[1].sum(dtype=np.float64)), int(
             out[2].sum())
-
-    def _run_exact(self, name, count, *args):
-        """A launch of exactly `count` work-items (the kernel has no bounds guard)."""
-        from .runtime import launch
-
-        kernel = self._k[name]
-        kernel.set_args(*args)
-        launch(self.queue, kernel, (int(count),))
 
 
 @dataclass

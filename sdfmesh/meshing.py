@@ -170,9 +170,20 @@ def component_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarra
 def _part_volumes(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A part label per face, and the volume each part encloses."""
     count, face_label = component_labels(faces, len(verts))
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    per_face = np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0
-    return face_label, np.bincount(face_label, weights=per_face, minlength=count)
+    return face_label, volumes_by_label(verts, faces, face_label, count)
+
+
+def volumes_by_label(verts, faces, face_label, count: int, centre=None, chunk: int = 1 << 20):
+    """The volume each labelled part encloses, summed in float64 a chunk of faces at a
+    time, about `centre` (which keeps the sums well conditioned far from the origin)."""
+    centre = np.zeros(3) if centre is None else np.asarray(centre, dtype=np.float64)
+    volumes = np.zeros(count)
+    for s in range(0, len(faces), chunk):
+        f = faces[s:s + chunk]
+        a, b, c = (verts[f[:, i]].astype(np.float64) - centre for i in range(3))
+        volumes += np.bincount(face_label[s:s + chunk], minlength=count,
+                               weights=np.einsum("ij,ij->i", a, np.cross(b - a, c - a)) / 6.0)
+    return volumes
 
 
 def component_volumes(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -73,10 +73,12 @@ class MeshResult:
         if self._pending is None or not self._check.manifold:
             verdict()  # known already: refuse before writing anything
         t = time.perf_counter()
+        waited = self._report["timings"].get("judge_wait", 0.0)
         try:
             out = write_mesh(path, self.vertices, self.faces, before_rename=verdict)
-        finally:
-            elapsed = time.perf_counter() - t - self._report["timings"].get("judge_wait", 0.0)
+        finally:  # the export's own time, less any wait for the verdict inside it
+            elapsed = time.perf_counter() - t - (self._report["timings"].get("judge_wait", 0.0)
+                                                 - waited)
             self._report["timings"]["export"] = elapsed
             self._report["timings"]["total"] += elapsed
         self._report["output"] = str(out)
@@ -355,7 +357,8 @@ def _validate(verts, faces, topology, geometry, centre, check, memory):
     result = check_certified(topology, geometry, None, reference)
     volumes = np.array([result.volume])
     if topology.components > 1 and topology.triangle_part is not None:
-        volumes = _part_volumes(verts, faces, topology.triangle_part, topology.components, centre)
+        volumes = np.sort(meshing.volumes_by_label(verts, faces, topology.triangle_part,
+                                                   topology.components, centre))[::-1]
     if judge is None:
         return result, None, volumes
 
@@ -363,16 +366,6 @@ def _validate(verts, faces, topology, geometry, centre, check, memory):
         final = check_certified(topology, geometry, judge, reference)
         return final, memory.peak(children=judge.private)
     return result, finish, volumes
-
-
-def _part_volumes(verts, faces, part, parts, centre, chunk=1 << 20):
-    volumes = np.zeros(parts)
-    for s in range(0, len(faces), chunk):
-        f = faces[s:s + chunk]
-        a, b, c = (verts[f[:, i]].astype(np.float64) - centre for i in range(3))
-        volumes += np.bincount(part[s:s + chunk], weights=np.einsum(
-            "ij,ij->i", a, np.cross(b - a, c - a)) / 6.0, minlength=parts)
-    return np.sort(volumes)[::-1]
 
 
 def _clean(streamed, evaluator, grid, speck_volume, remove_specks, project, warnings):
@@ -453,15 +446,19 @@ class MemoryWatch:
             self.per_call = False
 
     def peak(self, children: int = 0) -> int:
-        if self.per_call:
-            try:
-                with open("/proc/self/status") as f:
-                    for line in f:
-                        if line.startswith("VmHWM:"):
-                            return int(line.split()[1]) * 1024 + children
-            except OSError:
-                pass
-        return peak_memory_bytes() + children
+        return (high_water_mark() if self.per_call else peak_memory_bytes()) + children
+
+
+def high_water_mark() -> int:
+    """This process's peak resident memory since the last reset (VmHWM), or since it began."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return peak_memory_bytes()
 
 
 def peak_memory_bytes() -> int:

@@ -53,7 +53,6 @@ class Evaluator:
         self.evaluations = 0
         # Fetch each kernel once: pyopencl builds a new kernel object per attribute access.
         self._grid_kernel = cl.Kernel(self.program, "sample_grid")
-        self._bricks_kernel = cl.Kernel(self.program, "sample_bricks")
         self._points_kernel = cl.Kernel(self.program, "sample_points")
 
     def points(self, p: np.ndarray) -> np.ndarray:
@@ -111,54 +110,18 @@ class Evaluator:
         return out
 
 
-    def bricks(self, grid: Grid, starts: np.ndarray, n: int, tie: float = 0.0) -> np.ndarray:
-        """Samples of bricks: (len(starts), n, n, n), brick b starting at grid index starts[b].
-
-        The same positions and tie rule as grid(), so the values equal the dense grid's.
-        """
-        cl = self.runtime.cl
-        starts = np.ascontiguousarray(starts, dtype=np.int32)
-        out = np.empty((len(starts), n, n, n), dtype=self.dtype)
-        if not len(starts):
-            return out
-        ctx, queue = self.runtime.context, self.runtime.queue
-        start_buf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=starts)
-        buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)  # not USE_HOST_PTR: see grid()
-        ox, oy, oz = (self.dtype(v) for v in grid.origin)
-        shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
-        self._bricks_kernel.set_args(buf, self._params, start_buf, np.int32(n), ox, oy, oz,
-                                     self.dtype(grid.h), self.dtype(tie), *shift)
-        launch(queue, self._bricks_kernel, (len(starts) * n * n, -(-n // LANES)))
-        cl.enqueue_copy(queue, out, buf)
-        self.evaluations += out.size
-        if not np.isfinite(out).all():
-            _check_bricks_finite(out, starts, grid)
-        return out
-
-
-def _check_bricks_finite(out: np.ndarray, starts: np.ndarray, grid: Grid):
-    """Report the first non-finite sample inside the grid (samples past its end are cropped)."""
-    n = out.shape[1]
-    for b in np.flatnonzero(~np.isfinite(out).reshape(len(out), -1).all(axis=1)):
-        extent = np.minimum(n, np.asarray(grid.shape) - starts[b])
-        block = out[b, :extent[0], :extent[1], :extent[2]]
-        bad = np.argwhere(~np.isfinite(block))
-        if len(bad):
-            index = tuple(int(v) for v in starts[b] + bad[0])
-            pos = grid.position(index)
-            raise NonFiniteError(
-                f"the SDF is {block[tuple(bad[0])]} at grid sample {index}, position "
-                f"({pos[0]:.6g}, {pos[1]:.6g}, {pos[2]:.6g}); nothing was meshed")
-
 
 def _check_finite(slab: np.ndarray, start: int, grid: Grid):
-    if np.isfinite(slab).all():
-        return
-    flat = np.flatnonzero(~np.isfinite(slab.ravel()))[0]
-    i, j, k = np.unravel_index(flat, slab.shape)
-    index = (start + i, j, k)
+    if not np.isfinite(slab).all():
+        raise_first_non_finite(slab, (start, 0, 0), grid)
+
+
+def raise_first_non_finite(block: np.ndarray, start, grid: Grid):
+    """NonFiniteError naming the first NaN or Inf of a block of samples that starts at grid
+    index `start`, with its position."""
+    bad = np.argwhere(~np.isfinite(block))[0]
+    index = tuple(int(v) for v in np.asarray(start) + bad)
     pos = grid.position(index)
-    value = slab[i, j, k]
     raise NonFiniteError(
-        f"the SDF is {value} at grid sample {tuple(int(v) for v in index)}, position "
+        f"the SDF is {block[tuple(bad)]} at grid sample {index}, position "
         f"({pos[0]:.6g}, {pos[1]:.6g}, {pos[2]:.6g}); nothing was meshed")

@@ -1,10 +1,10 @@
 """Streamed meshing: bricks one after another, welded by grid edge as they arrive.
 
-Only one brick of samples exists at a time; the mesh grows in place.  A vertex
-on a face between bricks is met twice, and the second time its global grid-edge
-key is found among the seam vertices already seen (a sorted array of keys, not
-a distance search).  The brick certificates are joined at the end
-(certify.combine).
+Only one brick of samples exists at a time; the mesh grows in place (or goes
+straight to its file).  A vertex on a face between bricks is met twice, and the
+second time its global grid-edge key is found among the seam vertices already
+seen (sorted runs of keys, not a distance search).  The brick certificates are
+joined at the end (certify.combine).
 """
 
 from __future__ import annotations
@@ -99,9 +99,10 @@ class Assembler:
         triangles as they arrive, so the mesh is never held here."""
         self.bricks = bricks
         self.sink = sink
-        hint = 0 if sink is not None else triangles_hint
-        self.verts = _Growing(3, np.float32, hint // 2 + 1024)
-        self.faces = _Growing(3, np.int32, hint + 1024)
+        if sink is None:
+            self.verts = _Growing(3, np.float32, triangles_hint // 2 + 1024)
+            self.faces = _Growing(3, np.int32, triangles_hint + 1024)
+        self.vertices = self.triangles = 0  # welded so far
         self.seams = _SeamRegistry()
         self.topologies, self.seam_keys, self.near_v, self.near_i = [], [], [], []
         self.timings: dict[str, float] = {}
@@ -118,7 +119,7 @@ class Assembler:
         if len(piece.faces):
             self.meshed += 1
             clock = time.perf_counter()
-            _append(piece, self.verts, self.faces, self.seams, self.sink)
+            self._weld(piece)
             self.timings["weld"] = self.timings.get("weld", 0.0) + time.perf_counter() - clock
             if piece.topology is not None:
                 self.topologies.append(piece.topology)
@@ -132,16 +133,27 @@ class Assembler:
         for stage, seconds in piece.timings.items():
             self.timings[stage] = self.timings.get(stage, 0.0) + seconds
 
+    def _weld(self, piece: BrickMesh):
+        """New vertices get the next ids, seam copies the ids already given; the brick
+        goes to the growing mesh or to the file."""
+        fresh, faces = _number(piece, self.vertices, self.seams)
+        new_verts = piece.verts[fresh]
+        if self.sink is None:
+            self.verts.append(new_verts)
+            self.faces.append(faces)
+        else:
+            self.sink.add(new_verts, faces, piece.verts, piece.faces)
+        self.vertices += len(new_verts)
+        self.triangles += len(faces)
+
     def finish(self) -> StreamedMesh:
-        if not self.faces.size:
+        if not self.triangles:
             raise NothingToMesh("the SDF does not change sign in these bounds: nothing to mesh")
         clock = time.perf_counter()
-        topology = (certify.combine(self.topologies, self.seam_keys, self.verts.size)
+        topology = (certify.combine(self.topologies, self.seam_keys, self.vertices)
                     if len(self.topologies) == self.meshed else None)
-        if self.sink is not None:  # nothing of the mesh is kept here: it is in the file
-            self.verts.data = self.faces.data = None
         self.timings["certify"] = self.timings.get("certify", 0.0) + time.perf_counter() - clock
-        held = self.sink is None
+        held = self.sink is None  # else nothing of the mesh is kept here: it is in the file
         return StreamedMesh(
             verts=self.verts.result() if held else None,
             faces=self.faces.result() if held else None, topology=topology,
@@ -179,25 +191,19 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
     return assembler.finish()
 
 
-def _append(piece: BrickMesh, verts: _Growing, faces: _Growing, seams: _SeamRegistry, sink=None):
-    """Add one brick's mesh: new vertices get the next ids, seam copies the ids seen.
-    With a sink the brick goes to the file; only the counts grow here."""
+def _number(piece: BrickMesh, numbered: int, seams: _SeamRegistry):
+    """Which of the brick's vertices are new, and its faces in the whole mesh's numbering
+    (new vertices from `numbered` on, seam copies by the ids their keys were given)."""
     seam_rows = np.flatnonzero(piece.on_seam)
     known = seams.lookup(piece.keys[seam_rows])
     fresh = np.ones(len(piece.verts), dtype=bool)
     fresh[seam_rows[known >= 0]] = False
-    if verts.size + len(piece.verts) >= 2 ** 31:
+    if numbered + len(piece.verts) >= 2 ** 31:
         raise UsageError("the mesh would have more than 2^31 vertices, beyond 32-bit indices; "
                          "use a lower --resolution")
     ids = np.empty(len(piece.verts), dtype=np.int32)  # int32: the faces need no conversion
-    ids[fresh] = np.arange(verts.size, verts.size + int(fresh.sum()), dtype=np.int32)
+    ids[fresh] = np.arange(numbered, numbered + int(fresh.sum()), dtype=np.int32)
     ids[seam_rows[known >= 0]] = known[known >= 0]
     new_seam = seam_rows[known < 0]
     seams.add(piece.keys[new_seam], ids[new_seam])
-    if sink is not None:
-        sink.add(piece.verts[fresh], ids[piece.faces], piece.verts, piece.faces)
-        verts.size += int(fresh.sum())
-        faces.size += len(piece.faces)
-        return
-    verts.append(piece.verts[fresh])
-    faces.append(ids[piece.faces])
+    return fresh, ids[piece.faces]

@@ -285,8 +285,12 @@ def _problems(edges, pinch, degenerate, closed_manifold, volume) -> list[str]:
         problems.append(f"{edges.misoriented} edges whose triangles disagree on orientation")
     if pinch:
         problems.append(f"{pinch} pinch vertices (parts touching at a single point)")
-    if degenerate:
-        problems.append(f"{degenerate} zero-area triangles")
+    return problems + _geometry_problems(degenerate, closed_manifold, volume)
+
+
+def _geometry_problems(degenerate, closed_manifold, volume) -> list[str]:
+    """What the vertices' positions can get wrong in a mesh whose connectivity is sound."""
+    problems = [f"{degenerate} zero-area triangles"] if degenerate else []
     if closed_manifold and volume <= 0:
         problems.append(f"the volume is {volume:.6g}: faces point inward")
     return problems
@@ -315,12 +319,8 @@ def check_certified(topology, geometry: tuple[float, float, int], manifold3d=Non
     """
     volume, area, degenerate = geometry
     errors = topology.errors
-    problems = list(topology.problems)
-    if degenerate:
-        problems.append(f"{degenerate} zero-area triangles")
     closed = not topology.problems
-    if closed and volume <= 0:
-        problems.append(f"the volume is {volume:.6g}: faces point inward")
+    problems = topology.problems + _geometry_problems(degenerate, closed, volume)
     checks = ["marching-cubes certificate"]
     status, m_tris, m_vol = "skipped", None, None
     if manifold3d is not None:
