@@ -2,7 +2,6 @@
 too long to record or not closed are refused early and cleanly, or done."""
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -16,10 +15,21 @@ EXAMPLES = __import__("pathlib").Path(__file__).resolve().parent.parent / "examp
 
 
 def run(argv, capsys):
-    """(exit code, stderr, seconds) of one command."""
-    start = time.perf_counter()
+    """(exit code, stderr) of one command."""
     code = cli.main([str(a) for a in argv])
-    return code, capsys.readouterr().err, time.perf_counter() - start
+    return code, capsys.readouterr().err
+
+
+def calls_to(monkeypatch, module, name) -> list:
+    """Record every call of module.name (still made): "refused before X" is then a fact
+    about the mechanism, not a time that depends on the machine."""
+    real, calls = getattr(module, name), []
+
+    def spy(*args, **kwargs):
+        calls.append(args)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(module, name, spy)
+    return calls
 
 
 def chain_of_headers(levels: int) -> str:
@@ -45,23 +55,30 @@ def chain_inline(levels: int) -> str:
 
 @pytest.mark.parametrize("form", ["headers", "inline"])
 @pytest.mark.parametrize("command", ["mesh", "info"])
-def test_a_scene_3000_levels_deep_is_refused_at_once(form, command, tmp_path, capsys):
+def test_a_scene_3000_levels_deep_is_refused_at_once(form, command, tmp_path, capsys,
+                                                     monkeypatch):
+    from sdfmesh import scene
+
     path = tmp_path / "deep.toml"
     path.write_text(chain_of_headers(3000) if form == "headers" else chain_inline(3000))
     argv = [command, path] + (["-o", tmp_path / "out.stl"] if command == "mesh" else [])
-    code, err, seconds = run(argv, capsys)
+    parsed = calls_to(monkeypatch, scene.tomllib, "loads")
+    built = calls_to(monkeypatch, scene, "scene_from_table")
+    code, err = run(argv, capsys)
     assert code == 2, err
     assert "nesting" in err and f"{MAX_DEPTH} levels" in err and "Traceback" not in err
     if form == "headers":  # the path, shortened, and where in the file
         assert "sdf.children.children...children: " in err and "line " in err
-    assert seconds < 3  # before: 18 s, then a RecursionError
+    # Before: 18 s building nodes, then a RecursionError.  Now no node is built, and the
+    # headers form (a 40 MB file) is refused before it is even parsed.
+    assert not built and (form == "inline" or not parsed)
     assert not (tmp_path / "out.stl").exists()
 
 
 def test_a_scene_just_past_the_limit_is_refused_with_its_path(tmp_path, capsys):
     path = tmp_path / "deep.toml"
     path.write_text(chain_inline(150))  # parsed by tomllib, refused before any node is built
-    code, err, _ = run(["info", path], capsys)
+    code, err = run(["info", path], capsys)
     assert code == 2
     assert (f"sdf.children[0].children[0]...children[0]: nesting deeper than {MAX_DEPTH} levels "
             f"({MAX_DEPTH + 1} here)") in err
@@ -71,7 +88,7 @@ def test_a_scene_just_past_the_limit_is_refused_with_its_path(tmp_path, capsys):
 def test_a_scene_at_the_depth_limit_meshes(tmp_path, capsys):
     path, out, report = tmp_path / "deep.toml", tmp_path / "deep.stl", tmp_path / "r.json"
     path.write_text(chain_of_headers(MAX_DEPTH))
-    code, err, _ = run(["mesh", path, "-o", out, "--resolution", 16, "--report", report], capsys)
+    code, err = run(["mesh", path, "-o", out, "--resolution", 16, "--report", report], capsys)
     assert code == 0, err
     r = json.loads(report.read_text())
     assert r["manifold"] and r["components"] == 1
@@ -125,7 +142,7 @@ def test_a_union_of_20000_spheres_meshes_closed_with_the_right_volume(tmp_path, 
     path, out, report = tmp_path / "scatter.toml", tmp_path / "scatter.stl", tmp_path / "r.json"
     spheres, parts, volume = nested_clusters(path)
     assert spheres > 20_000
-    code, err, _ = run(["mesh", path, "-o", out, "--resolution", 64, "--report", report], capsys)
+    code, err = run(["mesh", path, "-o", out, "--resolution", 64, "--report", report], capsys)
     assert code == 0, err  # before: exit 3, the OpenCL program (1.7 MB) failed to build
     r = json.loads(report.read_text())
     assert r["manifold"] and r["components"] == parts
@@ -133,14 +150,17 @@ def test_a_union_of_20000_spheres_meshes_closed_with_the_right_volume(tmp_path, 
     assert -0.08 < r["volume"] / volume - 1 < 0
 
 
-def test_more_nodes_than_the_limit_are_refused_before_parsing(tmp_path, capsys):
+def test_more_nodes_than_the_limit_are_refused_before_parsing(tmp_path, capsys, monkeypatch):
+    from sdfmesh import scene
+
+    parsed = calls_to(monkeypatch, scene.tomllib, "loads")
     path = tmp_path / "wide.toml"
     sphere = ('[[sdf.children]]\ntype = "translate"\noffset = [0.0, 0.0, 0.0]\n'
               '[[sdf.children.children]]\ntype = "sphere"\nradius = 0.1\n')
     path.write_text('[sdf]\ntype = "union"\n' + sphere * (MAX_NODES // 2 + 1))
-    code, err, seconds = run(["mesh", path, "-o", tmp_path / "o.stl"], capsys)
+    code, err = run(["mesh", path, "-o", tmp_path / "o.stl"], capsys)
     assert code == 2 and f"more than {MAX_NODES:,} nodes" in err and "Traceback" not in err
-    assert seconds < 2  # tomllib alone takes about 3 s over this file
+    assert not parsed  # tomllib alone takes about 3 s over this file
 
 
 def test_more_distinct_structure_than_a_kernel_holds_is_refused_before_building(tmp_path, capsys):
@@ -158,7 +178,7 @@ def test_more_distinct_structure_than_a_kernel_holds_is_refused_before_building(
         codegen.generate(root)
     path = tmp_path / "distinct.toml"
     path.write_text(f"sdf = {toml_inline({'type': 'union', 'children': children})}\n")
-    code, err, _ = run(["info", path], capsys)
+    code, err = run(["info", path], capsys)
     assert code == 2 and "lines; sdfmesh builds at most" in err
 
 
@@ -176,14 +196,17 @@ def test_a_trajectory_too_long_for_memory_is_refused_with_what_fits(tmp_path, ca
                                                                    monkeypatch):
     from sdfmesh import simulate
 
+    from sdfmesh import scene
+
     monkeypatch.setattr(simulate, "default_memory_budget", lambda: 2 ** 30)  # not what is free now
+    loaded = calls_to(monkeypatch, scene, "load_scene")
     out = tmp_path / "t.npz"
-    code, err, seconds = run(["simulate", EXAMPLES / "menger.toml", "--seconds", "1e9",
+    code, err = run(["simulate", EXAMPLES / "menger.toml", "--seconds", "1e9",
                               "--trajectory", out], capsys)
     assert code == 2 and "Traceback" not in err  # before: a MemoryError traceback, exit 1
     assert "--seconds 1e+09: recording 24,000,000,001 frames of 200 spheres" in err
     assert "more than the memory budget of 1.0 GiB" in err and "frames fit: --seconds" in err
-    assert seconds < 2 and not out.exists()
+    assert not loaded and not out.exists()  # refused from the flags alone, before any work
     # What it says fits, does (at --fps 24, a frame every 10 steps of 1/240 s), and a
     # recording a frame longer would not.
     longest = float(err.split("frames fit: --seconds ")[1].split()[0])
@@ -206,14 +229,14 @@ def test_compare_says_when_the_mesh_is_not_closed(tmp_path, capsys):
     out, report = tmp_path / "c.png", tmp_path / "c.json"
     common = [EXAMPLES / "menger.toml", "--set", "sdf.level=1", "--resolution", 24,
               "--width", 96, "--height", 72]
-    code, err, _ = run(["compare", *common, "--mesh", mesh, "-o", out, "--report", report], capsys)
+    code, err = run(["compare", *common, "--mesh", mesh, "-o", out, "--report", report], capsys)
     assert code == 0  # a foreign mesh is still compared
     r = json.loads(report.read_text())
     assert r["mesh"]["closed"] is False and r["mesh"]["boundary_edges"] == 3
     assert any("NOT closed" in w and "Hausdorff" in w for w in r["warnings"])
     assert "warning: The mesh is NOT closed" in err
     red = _caption_warning_pixels(Image.open(out), panel_height=72)
-    code, _, _ = run(["compare", *common, "-o", out, "--report", report], capsys)  # its own mesh
+    code, _ = run(["compare", *common, "-o", out, "--report", report], capsys)  # its own mesh
     assert code == 0 and json.loads(report.read_text())["warnings"] == []
     assert red > 50 and _caption_warning_pixels(Image.open(out), panel_height=72) == 0
 
