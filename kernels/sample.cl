@@ -122,3 +122,52 @@ __kernel void sample_brick(__global real *out, __global const real *P,
     }
     store_lanes(out + (size_t)row * nk + kb, d, nk - kb);
 }
+
+// Hermite data for sharp features (sdfmesh/sharp.py): on every crossed grid edge
+// the exact crossing f = 0 and the unit gradient there.  Sixteen edges per
+// work-item, as arrays padded to a multiple of LANES: the edge's first node
+// (x0, y0, z0), its step (dx, dy, dz: h along the edge's axis) and the two
+// samples at its ends (fa, fb: opposite signs, the bracket).  The crossing is
+// found by the Illinois variant of regula falsi inside the bracket, so it stays
+// on the edge whatever the function does; t is kept off the nodes by a
+// thousandth of the edge, as marching cubes' tie rule keeps vertices off them.
+// The gradient: Quilez's four-point tetrahedral difference, `step` apart.
+// `steps`: regula falsi iterations (more where the root may sit on a kink).
+__kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global real *gy_out,
+                           __global real *gz_out, __global const real *P,
+                           __global const real *x0, __global const real *y0,
+                           __global const real *z0, __global const real *dx,
+                           __global const real *dy, __global const real *dz,
+                           __global const real *fa, __global const real *fb, const real step,
+                           const int steps) {
+    size_t g = get_global_id(0);
+    vreal x = vload_real(g, x0), y = vload_real(g, y0), z = vload_real(g, z0);
+    vreal ex = vload_real(g, dx), ey = vload_real(g, dy), ez = vload_real(g, dz);
+    vreal a = 0, b = 1, va = vload_real(g, fa), vb = vload_real(g, fb);
+    vreal last = 0;  // which end moved last: +1 a, -1 b (Illinois halves the other's value)
+    for (int it = 0; it < steps; it++) {
+        vreal t = clamp((a * vb - b * va) / (vb - va), a, b);
+        vreal v = scene_sdf(x + t * ex, y + t * ey, z + t * ez, P);
+        vmask move_a = (v < 0) == (va < 0);
+        vb = where(move_a && last > 0, vb * (real)0.5, vb);
+        va = where(!move_a && last < 0, va * (real)0.5, va);
+        a = where(move_a, t, a);
+        va = where(move_a, v, va);
+        b = where(move_a, b, t);
+        vb = where(move_a, vb, v);
+        last = where(move_a, (vreal)1, (vreal)-1);
+    }
+    vreal t = clamp((a * vb - b * va) / (vb - va), (real)0.001, (real)0.999);
+    vreal px = x + t * ex, py = y + t * ey, pz = z + t * ez;
+    vreal f0 = scene_sdf(px + step, py - step, pz - step, P);
+    vreal f1 = scene_sdf(px - step, py - step, pz + step, P);
+    vreal f2 = scene_sdf(px - step, py + step, pz - step, P);
+    vreal f3 = scene_sdf(px + step, py + step, pz + step, P);
+    vreal gx = f0 - f1 - f2 + f3, gy = -f0 - f1 + f2 + f3, gz = -f0 + f1 - f2 + f3;
+    vreal norm = sqrt(gx * gx + gy * gy + gz * gz);
+    norm = where(norm > 0, norm, (vreal)1);
+    vstore_real(t, g, t_out);
+    vstore_real(gx / norm, g, gx_out);
+    vstore_real(gy / norm, g, gy_out);
+    vstore_real(gz / norm, g, gz_out);
+}

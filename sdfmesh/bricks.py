@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import certify, meshers
+from . import certify, meshers, sharp
 from .errors import NothingToMesh
 from .sampling import LANES, TIE_SHIFT, Evaluator, Grid, raise_first_non_finite
 
@@ -40,6 +40,7 @@ class BrickPlan:
     sub: int = SUB
     lipschitz: float = 1.0
     tie: float = 0.0
+    sharp: bool = False  # give edges and corners back (sdfmesh/sharp.py)
 
     def __post_init__(self):
         if self.sub % LANES or self.sub < LANES:
@@ -67,6 +68,21 @@ class BrickPlan:
         """Samples along each axis: cells + 1, fewer at the grid's far end."""
         return np.minimum(self.cells + 1, np.asarray(self.grid.shape) - self.start(index))
 
+    @property
+    def lipschitz_finite(self) -> float:
+        """L, or 1 where pruning is off (dense sampling plans L = inf)."""
+        return self.lipschitz if np.isfinite(self.lipschitz) else 1.0
+
+    @property
+    def halo(self) -> int:
+        """Layers of samples read around each brick: sharp features need to know the
+        cells next door."""
+        return sharp.HALO if self.sharp else 0
+
+    def sampled_extent(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """First grid index and sample counts of what is sampled for a brick, halo included."""
+        return self.start(index) - self.halo, self.samples(index) + 2 * self.halo
+
 
 @dataclass
 class BrickMesh:
@@ -76,7 +92,7 @@ class BrickMesh:
     verts: np.ndarray  # (V, 3) float32, scene units
     keys: np.ndarray  # (V,) int64 global grid-edge key of each vertex
     on_seam: np.ndarray  # (V,) bool: on the brick's outer faces (shared with a neighbour)
-    faces: np.ndarray  # (F, 3) int32, indices into verts
+    faces: np.ndarray  # (F, 3) int32, indices into verts (marching cubes' until certified)
     topology: certify.BrickTopology | None
     seam_keys: tuple[np.ndarray, np.ndarray]  # global keys of the seam half-edges' ends
     near_values: np.ndarray  # a few samples near the surface and their grid indices,
@@ -86,6 +102,10 @@ class BrickMesh:
     geometry: tuple[float, float, int] = (0.0, 0.0, 0)  # volume, area, zero-area triangles
     max_value: float = 0.0  # the largest |f| at a vertex: how far vertices are from f = 0
     timings: dict[str, float] = field(default_factory=dict)
+    sharpened: tuple | None = None  # (verts, keys, on_seam, faces, origin): the sharp mesh,
+    # which takes the place of marching cubes' once that is certified (origin: the
+    # marching-cubes triangle each comes from, for its part)
+    sharp_stats: dict = field(default_factory=dict)
 
 
 def global_keys(node: np.ndarray, axis: np.ndarray, shape) -> np.ndarray:
@@ -105,7 +125,7 @@ class BrickSampler:
     def near(self, plan: BrickPlan, index: int) -> tuple[np.ndarray, np.ndarray, tuple]:
         """Which sub-bricks may hold surface, and the SDF at their centres."""
         grid, sub = plan.grid, plan.sub
-        start, samples = plan.start(index), plan.samples(index)
+        start, samples = plan.sampled_extent(index)
         counts = tuple(int(c) for c in -(-(samples - 1) // sub))
         first = np.indices(counts).reshape(3, -1).T * sub
         last = np.minimum(first + sub, samples - 1)
@@ -121,7 +141,7 @@ class BrickSampler:
         ev = self.evaluator
         cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
         grid = plan.grid
-        start, samples = plan.start(index), plan.samples(index)
+        start, samples = plan.sampled_extent(index)
         ni, nj, nk = (int(s) for s in samples)
         out = np.empty((ni, nj, nk), dtype=ev.dtype)
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
@@ -173,6 +193,7 @@ class BrickMesher:
         self.sampler = BrickSampler(evaluator)
         self.mesher = meshers.check_mesher(mesher)
         self.certifier = certify.Certifier(evaluator.runtime)
+        self.hermite = sharp.HermiteSampler(evaluator)
         self.keep_parts = keep_parts
         self.rng = np.random.default_rng(0)
 
@@ -200,7 +221,9 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
         if touches_edge and np.any(centre_values < 0):
             raise _surface_at_the_edge()
         return None
-    block = worker.sampler.sample(plan, index, near, centre_values, counts)
+    sampled = worker.sampler.sample(plan, index, near, centre_values, counts)
+    halo = plan.halo
+    block = sampled[halo:-halo, halo:-halo, halo:-halo] if halo else sampled
     timings["sample"] = time.perf_counter() - clock
     if touches_edge:
         _check_grid_boundary(block, start, grid)
@@ -214,7 +237,7 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
         return piece
 
     clock = time.perf_counter()
-    local, faces = meshers.mesh_block(block, worker.mesher)
+    local, faces = meshers.mesh_block(np.ascontiguousarray(block), worker.mesher)
     del block
     node, axis, on_edge = meshers.edge_of_vertex(local)
     if worker.mesher != "flying-edges":  # Flying Edges welds its own output
@@ -222,13 +245,20 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     cells = plan.samples(index) - 1
     piece.on_seam = _on_brick_faces(node, axis, cells) & on_edge
     piece.keys = global_keys(node + start, axis, grid.shape)
+    if plan.sharp:
+        clock = time.perf_counter()
+        piece.sharpened, piece.sharp_stats = _sharpen(worker, plan, start, sampled, node, axis,
+                                                      faces, piece.keys)
+        timings["sharp"] = time.perf_counter() - clock
+    del sampled
     piece.keys[~on_edge] = -1  # never looked up: only seam vertices are
-    piece.verts = (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+    piece.verts = _scene_units(grid, start, local)
     piece.faces = faces
     piece.local_keys = certify.pack_keys(node, axis) if on_edge.all() else None
-    timings["mesh"] = time.perf_counter() - clock
+    timings["mesh"] = time.perf_counter() - clock - timings.get("sharp", 0.0)
     clock = time.perf_counter()
-    piece.max_value = float(np.abs(evaluator.points(piece.verts)).max())
+    final = piece.verts if piece.sharpened is None else piece.sharpened[0]
+    piece.max_value = float(np.abs(evaluator.points(final)).max())
     piece.evaluated = evaluator.evaluations - evaluated_before
     timings["measure"] = time.perf_counter() - clock
     return piece
@@ -248,9 +278,69 @@ def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
                                                 parts_per_triangle=worker.keep_parts)
         piece.seam_keys = (piece.keys[piece.topology.seam_from], piece.keys[piece.topology.seam_to])
         piece.local_keys = None
+    if piece.sharpened is not None:
+        _take_sharp(piece)
     piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
     piece.timings["certify"] = time.perf_counter() - clock
     return piece
+
+
+def _scene_units(grid, start, local) -> np.ndarray:
+    """float32 positions from brick voxel coordinates; the sum is exact in float64, so two
+    bricks give a shared vertex the same position."""
+    return (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+
+
+def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, faces, keys):
+    """Hermite data for every vertex, then face and cell points (sdfmesh/sharp.py)."""
+    if worker.mesher != "flying-edges":
+        raise ValueError("sharp features need Flying Edges' vertices, one per grid edge")
+    halo = plan.halo
+    rows = np.arange(len(node))
+    ends = node + halo
+    fa = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
+    ends[rows, axis] += 1
+    fb = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
+    t, normals = worker.hermite.edges(node + start, axis, fa, fb, plan.grid)
+    grid = plan.grid
+
+    def surface(inner, point, far, plane):  # brick voxel coordinates in and out
+        scene = [grid.origin + grid.h * (start + q) for q in (inner, point, far)]
+        tolerance = sharp.ON_SURFACE * grid.h * plan.lipschitz_finite
+        moved = worker.hermite.onto_surface(*scene, tolerance, plane)
+        return (moved - grid.origin) / grid.h - start
+
+    mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface)
+    cells = np.asarray(sampled.shape) - 2 * halo - 1
+    problems = sharp.check_fans(mesh, len(node), cells)
+    if problems:  # the construction's premises: a bug, never the user's input
+        raise RuntimeError("sharp features broke their own rules: " + "; ".join(problems))
+    marching = len(node)
+    face_nodes = np.stack(np.unravel_index(mesh.face_keys // 3, cells + 1), axis=1)
+    face_keys = (3 * plan.grid.samples
+                 + global_keys(face_nodes + start, mesh.face_keys % 3, plan.grid.shape))
+    cell_points = len(mesh.local) - marching - len(face_keys)
+    all_keys = np.concatenate([keys, face_keys, np.full(cell_points, -1, np.int64)])
+    seam_node = _on_brick_faces(node, axis, cells)
+    on_seam = np.concatenate([seam_node, mesh.face_on_seam, np.zeros(cell_points, bool)])
+    verts = _scene_units(plan.grid, start, mesh.local)
+    return (verts, all_keys, on_seam, mesh.faces, mesh.origin), mesh.stats
+
+
+def _take_sharp(piece: BrickMesh):
+    """The certified marching-cubes mesh gives way to its sharp version: the same
+    topology (sdfmesh/sharp.py says why), other triangles."""
+    verts, keys, on_seam, faces, origin = piece.sharpened
+    keys = keys.copy()
+    keys[~on_seam] = -1
+    piece.verts, piece.keys, piece.on_seam, piece.faces = verts, keys, on_seam, faces
+    if piece.topology is not None:
+        top = piece.topology
+        top.vertices = len(verts)
+        top.triangles = len(faces)
+        if top.triangle_part is not None:
+            top.triangle_part = top.triangle_part[origin]
+    piece.sharpened = None
 
 
 def _on_brick_faces(node, axis, cells) -> np.ndarray:

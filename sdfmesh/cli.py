@@ -49,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dask", metavar="local:N|ADDRESS",
                    help="run the bricks on a Dask cluster: local:N starts N worker processes "
                         "here, an address such as tcp://127.0.0.1:8786 uses a running scheduler")
+    m.add_argument("--sharp", action="store_true",
+                   help="give the solid's edges and corners back (Hermite data: the SDF's "
+                        "gradients at the crossings) instead of marching cubes' chamfers")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
@@ -128,7 +131,7 @@ def cmd_mesh(args) -> int:
                             max_memory=budget, progress=progress, thicken=thicken,
                             remove_specks=args.remove_specks, method=args.method,
                             project=args.project, mesher=args.mesher, threads=args.threads,
-                            check=args.check, client=client,
+                            check=args.check, client=client, sharp=args.sharp,
                             stream_to=out if client is not None else None)
     finally:
         if client is not None and args.dask.startswith("local:"):

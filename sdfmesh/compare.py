@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .camera import Camera
+from .exact import exact_distance
 from .geometry import distance_to_mesh, project_to_surface, sample_faces
 from .render import RenderResult, RenderSettings, linear_to_srgb8
 from .sampling import Evaluator
@@ -170,8 +171,11 @@ def geometry_metrics(root, verts, faces, voxel: float, surface_points: np.ndarra
     evaluator = evaluator or Evaluator(root, precision="double")
     lipschitz = root.lipschitz()
     on_faces = sample_faces(verts, faces, min(FACE_SAMPLES, 4 * len(faces)))
-    to_sdf = np.abs(evaluator.points(np.vstack([verts, on_faces]))) / lipschitz
-    out = {"mesh_to_sdf_max": float(to_sdf.max()), "mesh_to_sdf_rms": _rms(to_sdf)}
+    points = np.vstack([verts, on_faces])
+    exact = exact_distance(root)  # where |f| / L would understate the distance
+    to_sdf = (np.abs(exact(points)) if exact else np.abs(evaluator.points(points)) / lipschitz)
+    out = {"mesh_to_sdf_max": float(to_sdf.max()), "mesh_to_sdf_rms": _rms(to_sdf),
+           "distance": "exact (explicit cells)" if exact else "|f| / L"}
     to_mesh = np.zeros(0)
     if surface_points is not None and len(surface_points):
         on_surface = project_to_surface(evaluator.points, surface_points)

@@ -44,6 +44,7 @@ class BrickJob:
     sub: int
     lipschitz: float
     tie: float
+    sharp: bool = False
     keep_parts: bool = True  # each triangle's part, for the parts' volumes (not when streaming)
 
     @property
@@ -56,7 +57,7 @@ class BrickJob:
 
         grid = Grid(origin=np.array(self.origin), h=self.h, shape=tuple(self.shape))
         return BrickPlan(grid, cells=self.cells, sub=self.sub, lipschitz=self.lipschitz,
-                         tie=self.tie)
+                         tie=self.tie, sharp=self.sharp)
 
 
 def job_for(root, plan, precision: str, mesher: str, keep_parts: bool = True) -> BrickJob:
@@ -64,7 +65,8 @@ def job_for(root, plan, precision: str, mesher: str, keep_parts: bool = True) ->
     return BrickJob(tree=root.to_dict(), precision=precision, mesher=mesher,
                     origin=tuple(float(v) for v in g.origin), h=float(g.h),
                     shape=tuple(int(s) for s in g.shape), cells=plan.cells, sub=plan.sub,
-                    lipschitz=float(plan.lipschitz), tie=float(plan.tie), keep_parts=keep_parts)
+                    lipschitz=float(plan.lipschitz), tie=float(plan.tie), sharp=plan.sharp,
+                    keep_parts=keep_parts)
 
 
 _WORKER_CACHE: dict[str, object] = {}  # in each worker process: job key -> BrickMesher

@@ -142,7 +142,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                thicken: float | str | None = None, remove_specks: bool = False,
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
                threads: int | None = None, check: str | None = None,
-               brick: int = bricks.BRICK, client=None, stream_to=None) -> MeshResult:
+               brick: int = bricks.BRICK, client=None, stream_to=None,
+               sharp: bool = False) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     The grid is meshed in bricks of `brick` cells, streamed (only one brick of
@@ -163,7 +164,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     stream_to: a .stl, .ply or .glb path; the mesh then goes to that file brick by
     brick and is never held whole (the result has no vertices; result.write(stream_to)
     makes the file the target once the certificate has passed; manifold3d, which
-    needs the whole mesh, does not run).
+    needs the whole mesh, does not run).  sharp: give the solid's edges and corners
+    back from the SDF's gradients (sdfmesh/sharp.py); Flying Edges only.
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
@@ -174,6 +176,9 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if check not in CHECKS:
         raise UsageError(f"--check: must be one of {', '.join(CHECKS)}, got {check!r}")
     meshers.check_mesher(mesher)
+    if sharp and mesher != "flying-edges":
+        raise UsageError("--sharp: needs --mesher flying-edges (one vertex per grid edge), "
+                         f"got {mesher!r}")
     if stream_to is not None:
         _check_streamable(stream_to, project, remove_specks, check, mesher)
     if threads is not None and threads < 1:
@@ -203,7 +208,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     meshers.set_threads(threads)
     lipschitz = np.inf if method == "dense" else root.lipschitz()
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
-                             tie=meshing.TIE_FRACTION * grid.h)
+                             tie=meshing.TIE_FRACTION * grid.h, sharp=sharp)
     progress.stage("meshing")
     sink = None
     try:
@@ -268,6 +273,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "threads": meshers.threads_in_use(),
         "check_level": check,
         "projected": project,
+        "sharp": streamed.sharp if sharp else None,
         "flipped_by_projection": flipped,
         "bricks": {"total": streamed.bricks, "sampled": streamed.bricks_sampled,
                    "meshed": streamed.bricks_meshed, "cells": brick, "sub_cells": plan_.sub},

@@ -88,6 +88,7 @@ class StreamedMesh:
     max_value: float  # the largest |f| at a vertex
     timings: dict[str, float] = field(default_factory=dict)
     evaluated_elsewhere: int = 0  # SDF evaluations made by other processes (cluster workers)
+    sharp: dict[str, int] = field(default_factory=dict)  # sharp features' counts, when asked for
 
 
 class Assembler:
@@ -109,6 +110,7 @@ class Assembler:
         self.sampled = self.meshed = self.zero_area = 0
         self.volume = self.area = self.max_value = 0.0
         self.evaluated_elsewhere = 0
+        self.sharp: dict[str, int] = {}  # feature cells, face points, ... summed over bricks
 
     def add(self, piece: BrickMesh | None, elsewhere: bool = False):
         if piece is None:  # not sampled: it could hold no surface
@@ -130,6 +132,8 @@ class Assembler:
             self.max_value = max(self.max_value, piece.max_value)
         self.near_v.append(piece.near_values)
         self.near_i.append(piece.near_index)
+        for name, count in piece.sharp_stats.items():
+            self.sharp[name] = self.sharp.get(name, 0) + count
         for stage, seconds in piece.timings.items():
             self.timings[stage] = self.timings.get(stage, 0.0) + seconds
 
@@ -161,7 +165,7 @@ class Assembler:
             near_values=np.concatenate(self.near_v) if self.near_v else np.zeros(0),
             near_index=np.concatenate(self.near_i) if self.near_i else np.zeros((0, 3), int),
             geometry=(self.volume, self.area, self.zero_area), max_value=self.max_value,
-            timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere)
+            timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere, sharp=self.sharp)
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,

@@ -115,3 +115,78 @@ def sierpinski_distance(p, level):
     """Exact signed distance to the union of the small tetrahedra (they touch only at points,
     so inside one piece the distance to the union's boundary is that piece's)."""
     return np.min([tetra_signed_distance(p, t) for t in sierpinski_tetrahedra(level)], axis=0)
+
+
+# -- unions of axis-aligned boxes: exact distances, by brute force ------------------
+
+def box_distance(p, lo, hi):
+    """Unsigned distance from points p (N, 3) to each closed box (lo, hi): (N, B)."""
+    gap = np.maximum(np.maximum(lo[None] - p[:, None], p[:, None] - hi[None]), 0.0)
+    return np.linalg.norm(gap, axis=2)
+
+
+def cells_signed_distance(p, occupied, lo, size, chunk=2048):
+    """Exact signed distance to the union of the occupied cells of a lattice of cubes
+    of edge `size` starting at `lo`: outside, the nearest occupied cell; inside, the
+    nearest empty cell or the lattice's outside."""
+    n = np.array(occupied.shape)
+    index = np.argwhere(occupied)
+    empty = np.argwhere(~occupied)
+    full_lo, empty_lo = lo + index * size, lo + empty * size
+    top = lo + n * size
+    out = np.empty(len(p))
+    for s in range(0, len(p), chunk):
+        q = p[s:s + chunk]
+        to_solid = box_distance(q, full_lo, full_lo + size).min(axis=1)
+        to_outside = np.min(np.concatenate([q - lo, top - q], axis=1), axis=1)
+        to_empty = (box_distance(q, empty_lo, empty_lo + size).min(axis=1) if len(empty)
+                    else np.full(len(q), np.inf))
+        inside = to_solid == 0
+        out[s:s + chunk] = np.where(inside, -np.minimum(to_empty, np.maximum(to_outside, 0)), to_solid)
+    return out
+
+
+def menger_signed_distance(p, level, size=2.0):
+    """The level-n sponge of edge `size`, from its explicit cubes."""
+    n = 3 ** level
+    return cells_signed_distance(p, menger_occupancy(level), np.full(3, -size / 2), size / n)
+
+
+# -- self-intersection: a triangle's edge through another triangle ------------------
+
+def crossing_pairs(verts, faces, cell_size):
+    """Pairs (edge's triangle, triangle) where an edge of one triangle passes through the
+    interior of another that shares no vertex with it.  Only triangles whose centroids
+    lie within two cells of each other are compared (every triangle here is smaller)."""
+    v = np.asarray(verts, np.float64)
+    f = np.asarray(faces)
+    key = np.floor(v[f].mean(axis=1) / cell_size).astype(np.int64)
+    buckets = {}
+    for t, k in enumerate(map(tuple, key)):
+        buckets.setdefault(k, []).append(t)
+    first, second = [], []
+    offsets = [np.array(o) for o in itertools.product((-2, -1, 0, 1, 2), repeat=3)]
+    for k, members in buckets.items():
+        near = [t for o in offsets for t in buckets.get(tuple(np.array(k) + o), ())]
+        first.extend(np.repeat(members, len(near)))
+        second.extend(np.tile(near, len(members)))
+    first, second = np.array(first), np.array(second)
+    found = []
+    for e in range(3):
+        a, b = f[first, e], f[first, (e + 1) % 3]
+        tri = f[second]
+        shares = (tri == a[:, None]).any(1) | (tri == b[:, None]).any(1)
+        p, q = v[a], v[b]
+        x, y, z = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+
+        def vol(a_, b_, c_, d_):
+            return np.einsum("ij,ij->i", np.cross(b_ - a_, c_ - a_), d_ - a_)
+
+        sp, sq = vol(x, y, z, p), vol(x, y, z, q)
+        s1, s2, s3 = vol(p, q, x, y), vol(p, q, y, z), vol(p, q, z, x)
+        tiny = 1e-12 * cell_size ** 3
+        proper = ((sp > tiny) & (sq < -tiny)) | ((sp < -tiny) & (sq > tiny))
+        proper &= (((s1 > tiny) & (s2 > tiny) & (s3 > tiny)) | ((s1 < -tiny) & (s2 < -tiny) & (s3 < -tiny)))
+        hit = proper & ~shares
+        found.extend(zip(first[hit], second[hit]))
+    return found

@@ -1,0 +1,453 @@
+"""Sharp features: one brick's marching-cubes mesh given its edges and corners back.
+
+Marching cubes puts every vertex on a grid edge and cuts a solid's edges and
+corners at a chamfer up to a voxel deep.  With Hermite data (the exact crossing
+on each grid edge and the SDF's gradient there, kernels/sample.cl edge_hermite)
+the features come back in the spirit of Extended Marching Cubes (Kobbelt et
+al. 2001), but without its edge flips, so that the mesh keeps its certified
+topology:
+
+* **Face points.**  Where the surface crosses a cell face along a segment a-b
+  and the tangent lines at a and b (the gradients projected into the face)
+  meet at a sharp angle, the segment becomes the polyline a-f-b with f their
+  intersection, if f lies strictly inside the face.  f is where a sharp edge
+  of the solid pierces the face.  It is decided from that face's data alone
+  (the two vertices, read in the order of their global keys), so the two
+  bricks that share a face always agree; a face of two crossings on a
+  diagonal (ambiguous) gets none, nor a face whose cells are not both single
+  sheets.
+* **Cell points.**  A cell whose surface is one sheet, and which holds a
+  feature (its gradients spread) or a face point, is triangulated as a fan
+  from one point p strictly inside it, the minimiser of the quadric error
+  sum (n_i . (x - p_i))^2 over its crossings (eigenvalues below a fraction of
+  the largest dropped, as in dual contouring), clamped into the cell.
+
+Why nothing can fold: the sheet's boundary is a simple closed polygon on the
+cell's surface whose every edge lies in one face, and p is strictly inside the
+convex cell, so rays from p meet the cell's surface once each and the fan (the
+cone from p over the polygon) is an embedded disk with that same boundary.
+Cells only meet on their faces, where the fans' boundaries are the shared
+polylines.  So the mesh is the marching-cubes mesh, with the same topology
+(each sheet stays a disk with its boundary), and it separates the same
+samples.  The construction's premises are checked (`check_fans`); the
+marching-cubes mesh is certified before, manifold3d judges the result after.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from .runtime import launch
+
+COS_CELL = np.cos(np.radians(30.0))  # a cell's gradients this far from their mean: a feature
+COS_FACE = np.cos(np.radians(30.0))  # a face segment's tangents this far apart: a face point
+INSIDE = 1e-3  # face and cell points kept this far (in voxels) inside their face or cell
+EIGEN_FLOOR = 0.02  # quadric eigenvalues below this fraction of the largest are dropped
+GRADIENT_STEP = 0.02  # the gradient's difference step, in voxels
+EDGE_STEPS = 10  # regula falsi steps for a grid edge's crossing
+CORNER_STEPS = 16  # ... and for a ray through a corner, where f has a kink at the root
+ON_SURFACE = 1e-4  # |f| under this many voxels (/ L): a feature point already on the surface
+HALO = 1  # layers of samples read around a brick to know its neighbours' cells
+
+
+@dataclass
+class SharpMesh:
+    """A brick's mesh with its features: marching-cubes vertices (refined onto f = 0),
+    then face points, then cell points."""
+
+    local: np.ndarray  # (V, 3) float64, in the brick's voxel coordinates
+    faces: np.ndarray  # (F, 3) int32
+    face_keys: np.ndarray  # (P,) local face keys of the face points: node key * 3 + normal axis
+    face_on_seam: np.ndarray  # (P,) bool
+    origin: np.ndarray  # (F,) the marching-cubes triangle each triangle replaces (or is)
+    stats: dict
+
+
+class HermiteSampler:
+    """The crossing and the gradient on each crossed grid edge (kernel edge_hermite)."""
+
+    def __init__(self, evaluator):
+        self.evaluator = evaluator
+        self._kernel = evaluator.runtime.cl.Kernel(evaluator.program, "edge_hermite")
+
+    def edges(self, first: np.ndarray, axis: np.ndarray, fa: np.ndarray, fb: np.ndarray,
+              grid) -> tuple[np.ndarray, np.ndarray]:
+        """first: (V, 3) global grid nodes; axis (V,); fa, fb the samples at both ends.
+        Returns t (V,) in (0, 1) along the edge and unit gradients (V, 3), float64."""
+        step = np.zeros((len(first), 3))
+        step[np.arange(len(first)), axis] = grid.h
+        return self._run(grid.origin + grid.h * first, step, fa, fb, GRADIENT_STEP * grid.h,
+                         EDGE_STEPS)
+
+    def onto_surface(self, inner: np.ndarray, point: np.ndarray, far: np.ndarray,
+                     tolerance: float, plane: np.ndarray) -> np.ndarray:
+        """Each point where |f| <= tolerance; else where the segment inner -> far crosses
+        f = 0; else one Newton step towards f = 0 along the gradient, kept in the plane
+        normal to axis `plane` (-1: free).  Scene units, (N, 3)."""
+        if not len(point):
+            return point
+        n = len(point)
+        values = self.evaluator.points(np.concatenate([point, inner, far]))
+        fp, fa, fb = values[:n], values[n:2 * n], values[2 * n:]
+        off = np.abs(fp) > tolerance
+        search = off & ((fa < 0) != (fb < 0))
+        out = point.copy()
+        if search.any():
+            t, _ = self._run(inner[search], far[search] - inner[search], fa[search], fb[search],
+                             1e-6, CORNER_STEPS)
+            out[search] = inner[search] + t[:, None] * (far[search] - inner[search])
+        newton = np.flatnonzero(off & ~search)
+        if len(newton):  # a point pushed against its cell's side: onto the nearest surface
+            step = 1e-3 * np.abs(fp[newton]).max()
+            _, g = self._run(point[newton], np.zeros((len(newton), 3)), -np.ones(len(newton)),
+                             np.ones(len(newton)), step, 0)
+            flat = plane[newton] >= 0
+            g[flat, plane[newton][flat]] = 0
+            norm2 = np.maximum(np.sum(g * g, axis=1), 1e-12)
+            out[newton] = point[newton] - (fp[newton] / norm2)[:, None] * g
+        return out
+
+    def _run(self, start, step, fa, fb, gradient_step, steps):
+        from .sampling import LANES
+
+        ev = self.evaluator
+        cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
+        n = len(start)
+        padded = max(LANES, -(-n // LANES) * LANES)
+        real = ev.dtype
+        columns = np.zeros((8, padded), real)
+        columns[0:3, :n], columns[3:6, :n] = start.T, step.T
+        columns[6, :n], columns[7, :n] = fa, fb
+        columns[6, n:], columns[7, n:] = -1, 1  # padding: any bracket
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        inputs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in columns]
+        outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, padded * np.dtype(real).itemsize)
+                for _ in range(4)]
+        self._kernel.set_args(*outs, ev._params, *inputs, real(gradient_step), np.int32(steps))
+        launch(queue, self._kernel, (padded // LANES,))
+        result = np.empty((4, padded), real)
+        for row, buf in zip(result, outs):
+            cl.enqueue_copy(queue, row, buf)
+        ev.evaluations += n * (steps + 4)
+        return result[0, :n].astype(np.float64), result[1:, :n].T.astype(np.float64)
+
+
+def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.ndarray,
+            t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None) -> SharpMesh:
+    """The brick's mesh with face and cell points.
+
+    samples: the brick's samples with HALO layers around them; node, axis: each
+    vertex's grid edge in the brick (first node, axis); faces: marching cubes'
+    triangles; t, normals: the Hermite data per vertex; order: a number per
+    vertex that the neighbouring bricks give the same vertex (its global key),
+    so that a shared face is computed from its two vertices in the same order;
+    surface(start, end): where segments (brick voxel coordinates) cross f = 0, as a
+    fraction of the way (NaN: they do not), to put feature points on the surface.
+    """
+    cells = np.asarray(samples.shape) - 2 * HALO - 1
+    local = node.astype(np.float64)
+    local[np.arange(len(node)), axis] += t
+    signs = samples < 0
+
+    tri_cell = _triangle_cells(node, axis, faces)
+    cell_id = np.ravel_multi_index(tri_cell.T, cells)
+    edges = _boundary_half_edges(node, axis, faces, tri_cell)
+    n_cells = int(np.prod(cells))
+    triangles_in = np.bincount(cell_id, minlength=n_cells)
+    boundary_in = np.bincount(cell_id[edges.triangle], minlength=n_cells)
+    single = (boundary_in - triangles_in) == 2  # one disk: T = B - 2
+
+    face_points = _face_points(edges, local, normals, order, node, cells, signs, single, surface)
+    feature = _feature_cells(edges, cell_id, normals, n_cells)
+    fan = single & (feature | np.isin(np.arange(n_cells), face_points.cells))
+    centres = _cell_points(edges, cell_id, local, normals, fan, cells, surface)
+    mesh = _assemble(local, faces, cell_id, edges, fan, face_points, centres, cells)
+    mesh.stats.update(feature_cells=int(np.sum(fan & feature)))
+    return mesh
+
+
+@dataclass
+class _HalfEdges:
+    """The triangles' half-edges a -> b that lie on a face of their cell."""
+
+    triangle: np.ndarray  # (H,) the triangle each belongs to
+    a: np.ndarray
+    b: np.ndarray
+    cell: np.ndarray  # (H, 3) the cell
+    axis: np.ndarray  # (H,) the face's normal axis
+    side: np.ndarray  # (H,) 0: the cell's low face on that axis, 1: its high face
+
+
+def _triangle_cells(node, axis, faces) -> np.ndarray:
+    """The one cell each triangle lies in: on every axis, the cells around a vertex's edge
+    start at node - 1 (node, along the edge's own axis); the triangle's is the highest."""
+    low = node[faces] - (axis[faces][..., None] != np.arange(3))
+    return low.max(axis=1)
+
+
+def _boundary_half_edges(node, axis, faces, tri_cell) -> _HalfEdges:
+    """Two vertices are on one face of their cell when, on some axis that neither edge
+    runs along, their nodes agree; that axis is the face's normal."""
+    a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
+    triangle = np.repeat(np.arange(len(faces)), 3)
+    others = np.arange(3)
+    on = (node[a] == node[b]) & (others != axis[a][:, None]) & (others != axis[b][:, None])
+    keep = on.any(axis=1)
+    face_axis = np.argmax(on[keep], axis=1)
+    cell = tri_cell[triangle[keep]]
+    side = node[a[keep], face_axis] - cell[np.arange(len(cell)), face_axis]
+    return _HalfEdges(triangle[keep], a[keep], b[keep], cell, face_axis, side)
+
+
+@dataclass
+class _FacePoints:
+    edge: np.ndarray  # (H,) for each boundary half-edge, its face point's index or -1
+    position: np.ndarray  # (P, 3) in the brick's voxel coordinates
+    key: np.ndarray  # (P,) local face key
+    on_seam: np.ndarray  # (P,) bool
+    cells: np.ndarray  # flat ids of the cells that hold one
+
+
+@cache
+def sheets_per_case() -> np.ndarray:
+    """How many separate sheets marching cubes (Flying Edges' table) makes in a cell, for
+    each of the 256 inside/outside patterns of its corners (bit i*4 + j*2 + k)."""
+    from . import meshers
+
+    counts = np.zeros(256, np.int8)
+    corners = np.indices((2, 2, 2)).reshape(3, -1).T
+    for case in range(1, 255):
+        block = np.ones((2, 2, 2), np.float32)
+        inside = [(case >> bit) & 1 for bit in range(8)]
+        for (i, j, k), flag in zip(corners, inside):
+            block[i, j, k] = -1.0 if flag else 1.0
+        verts, faces = meshers.mesh_block(block, "flying-edges")
+        node, axis, _ = meshers.edge_of_vertex(verts)
+        cell = np.zeros((len(faces), 3), int)
+        edges = _boundary_half_edges(node, axis, faces, cell)
+        counts[case] = (len(edges.a) - len(faces)) // 2
+    return counts
+
+
+def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
+    """Marching-cubes case of cells (N, 3) (brick cell coordinates) from the halo'd signs."""
+    case = np.zeros(len(cell), np.int32)
+    for bit, (i, j, k) in enumerate(np.indices((2, 2, 2)).reshape(3, -1).T):
+        c = cell + HALO + (i, j, k)
+        case |= signs[c[:, 0], c[:, 1], c[:, 2]].astype(np.int32) << bit
+    return case
+
+
+def _face_points(edges: _HalfEdges, local, normals, order, node, cells, signs,
+                 single, surface) -> _FacePoints:
+    h = len(edges.a)
+    none = _FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
+                       np.zeros(0, bool), np.zeros(0, np.int64))
+    if not h:
+        return none
+    d = edges.axis
+    u, v = (d + 1) % 3, (d + 2) % 3
+    rows = np.arange(h)
+    face_node = edges.cell.copy()
+    face_node[rows, d] += edges.side
+    # Read the face's two vertices in the order of their global keys: both bricks then
+    # compute the same point bit for bit.
+    swap = order[edges.a] > order[edges.b]
+    first, second = np.where(swap, edges.b, edges.a), np.where(swap, edges.a, edges.b)
+    origin2 = np.stack([face_node[rows, u], face_node[rows, v]], axis=1).astype(np.float64)
+    pa = np.stack([local[first, u], local[first, v]], axis=1) - origin2
+    pb = np.stack([local[second, u], local[second, v]], axis=1) - origin2
+    na = np.stack([normals[first, u], normals[first, v]], axis=1)
+    nb = np.stack([normals[second, u], normals[second, v]], axis=1)
+    la, lb = np.linalg.norm(na, axis=1), np.linalg.norm(nb, axis=1)
+    ok = (la > 0.2) & (lb > 0.2)  # a surface almost parallel to the face has no tangent line
+    na, nb = na / np.maximum(la, 1e-30)[:, None], nb / np.maximum(lb, 1e-30)[:, None]
+    ok &= np.sum(na * nb, axis=1) < COS_FACE
+    det = na[:, 0] * nb[:, 1] - na[:, 1] * nb[:, 0]
+    ok &= np.abs(det) > 1e-6
+    ca, cb = np.sum(na * pa, axis=1), np.sum(nb * pb, axis=1)
+    safe = np.where(ok, det, 1.0)
+    y = np.stack([(ca * nb[:, 1] - cb * na[:, 1]) / safe, (na[:, 0] * cb - nb[:, 0] * ca) / safe], 1)
+    # A sharp edge that runs close outside the face still bends the face's curve towards
+    # it: clamp its point into the face.  Any point strictly inside will do for the
+    # topology (the triangle a-f-b then holds no corner of the face, so no sample
+    # changes side); farther than a voxel out, the tangents belong to something else.
+    ok &= np.all((y > -1) & (y < 2), axis=1)
+    y = np.clip(y, INSIDE, 1 - INSIDE)
+    ok &= ~_ambiguous(signs, face_node, d)
+    across = edges.cell.copy()
+    across[rows, d] += 2 * edges.side - 1
+    ok &= single[np.ravel_multi_index(edges.cell.T, cells)]
+    ok &= _single_across(across, cells, signs, single)
+    if not ok.any():
+        return none
+    samples = cells + 1
+    key = np.ravel_multi_index(face_node.T, samples).astype(np.int64) * 3 + d
+    unique, first_row, index = np.unique(key[ok], return_index=True, return_inverse=True)
+    picked = np.flatnonzero(ok)[first_row]
+    rows = np.arange(len(picked))
+    y = _onto_surface(surface, (pa[picked] + pb[picked]) / 2, y[picked],
+                      lambda q: _face_to_brick(q, face_node[picked], d[picked]),
+                      lambda b: _brick_to_face(b, face_node[picked], d[picked]), d[picked])
+    position = face_node[picked].astype(np.float64)
+    position[rows, u[picked]] += y[:, 0]
+    position[rows, v[picked]] += y[:, 1]
+    edge = np.full(h, -1)
+    edge[ok] = index.ravel()
+    on_seam = (face_node[picked, d[picked]] == 0) | (face_node[picked, d[picked]] == cells[d[picked]])
+    holders = np.unique(np.ravel_multi_index(edges.cell[ok].T, cells))  # both sides' half-edges
+    return _FacePoints(edge, position, unique, on_seam, holders)
+
+
+def _face_to_brick(q, face_node, d):
+    """Points q (N, 2) of faces (their first node and normal axis) in brick coordinates."""
+    rows = np.arange(len(q))
+    out = face_node.astype(np.float64)
+    out[rows, (d + 1) % 3] += q[:, 0]
+    out[rows, (d + 2) % 3] += q[:, 1]
+    return out
+
+
+def _brick_to_face(b, face_node, d):
+    rows = np.arange(len(b))
+    return np.stack([b[rows, (d + 1) % 3] - face_node[rows, (d + 1) % 3],
+                     b[rows, (d + 2) % 3] - face_node[rows, (d + 2) % 3]], axis=1)
+
+
+def _onto_surface(surface, inner, point, to_brick, from_brick, plane):
+    """Feature points from tangents are exact where the sides are flat, and off the
+    surface by their curvature otherwise.  The ray from `inner` (a chord's midpoint, on
+    the chamfer) through the point crosses f = 0 near the true corner: take that
+    crossing, searched as far as the unit square or cube allows (kept INSIDE it)."""
+    if surface is None or not len(point):
+        return point
+    direction = point - inner
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(direction > 0, (1 - INSIDE - inner) / direction,
+                        np.where(direction < 0, (INSIDE - inner) / direction, np.inf))
+    reach = np.min(room, axis=1)  # >= 1: the point itself is inside
+    far = inner + reach[:, None] * direction
+    moved = from_brick(surface(to_brick(inner), to_brick(point), to_brick(far), plane))
+    return np.clip(moved, INSIDE, 1 - INSIDE)
+
+
+def _ambiguous(signs, face_node, d) -> np.ndarray:
+    """Faces whose inside corners are on a diagonal: two segments cross them."""
+    u, v = (d + 1) % 3, (d + 2) % 3
+    rows = np.arange(len(d))
+    corner = []
+    for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        c = face_node + HALO
+        c[rows, u] += du
+        c[rows, v] += dv
+        corner.append(signs[c[:, 0], c[:, 1], c[:, 2]])
+    s00, s10, s01, s11 = corner
+    return (s00 == s11) & (s10 == s01) & (s00 != s10)
+
+
+def _single_across(across, cells, signs, single) -> np.ndarray:
+    """Is the cell on the other side of each face one sheet?  In the brick: counted from
+    its triangles; beyond the brick's faces: from its corners' case (the halo)."""
+    inside = np.all((across >= 0) & (across < cells), axis=1)
+    result = np.zeros(len(across), bool)
+    result[inside] = single[np.ravel_multi_index(across[inside].T, cells)]
+    result[~inside] = sheets_per_case()[_case(signs, across[~inside])] == 1
+    return result
+
+
+def _feature_cells(edges: _HalfEdges, cell_id, normals, n_cells) -> np.ndarray:
+    """Cells whose crossings' gradients spread: some gradient is far from their mean."""
+    cell = cell_id[edges.triangle]
+    n = normals[edges.a]
+    mean = np.stack([np.bincount(cell, weights=n[:, i], minlength=n_cells) for i in range(3)], 1)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-30)[:, None]
+    spread = np.ones(n_cells)
+    np.minimum.at(spread, cell, np.sum(n * mean[cell], axis=1))
+    return spread < COS_CELL
+
+
+def _cell_points(edges: _HalfEdges, cell_id, local, normals, fan, cells, surface) -> np.ndarray:
+    """The quadric error minimiser of every fan cell's crossings, clamped into the cell
+    (in the brick's voxel coordinates); one row per fan cell, in flat-id order."""
+    fan_ids = np.flatnonzero(fan)
+    if not len(fan_ids):
+        return np.zeros((0, 3))
+    cell = cell_id[edges.triangle]
+    take = fan[cell]
+    slot = np.searchsorted(fan_ids, cell[take])
+    corner = np.stack(np.unravel_index(fan_ids, cells), axis=1).astype(np.float64)
+    p = local[edges.a[take]] - corner[slot]  # each crossing once per sheet: the starts
+    n = normals[edges.a[take]]
+    m = len(fan_ids)
+    a = np.zeros((m, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            a[:, i, j] = a[:, j, i] = np.bincount(slot, weights=n[:, i] * n[:, j], minlength=m)
+    nd = np.sum(n * p, axis=1)
+    b = np.stack([np.bincount(slot, weights=n[:, i] * nd, minlength=m) for i in range(3)], 1)
+    count = np.bincount(slot, minlength=m)[:, None]
+    mass = np.stack([np.bincount(slot, weights=p[:, i], minlength=m) for i in range(3)], 1) / count
+    value, vector = np.linalg.eigh(a)
+    kept = value > EIGEN_FLOOR * value[:, -1:]
+    residual = b - np.einsum("mij,mj->mi", a, mass)
+    along = np.einsum("mji,mj->mi", vector, residual)  # residual in the eigenbasis
+    step = np.where(kept, along / np.where(kept, value, 1.0), 0.0)
+    x = np.clip(mass + np.einsum("mij,mj->mi", vector, step), INSIDE, 1 - INSIDE)
+    moved = np.linalg.norm(x - mass, axis=1) > 1e-9
+    x[moved] = _onto_surface(surface, mass[moved], x[moved], lambda q: corner[moved] + q,
+                             lambda b: b - corner[moved], np.full(int(moved.sum()), -1))
+    return corner + x
+
+
+def _assemble(local, faces, cell_id, edges, fan, fp: _FacePoints, centres, cells) -> SharpMesh:
+    v_mc, v_face = len(local), len(fp.position)
+    fan_ids = np.flatnonzero(fan)
+    kept_rows = np.flatnonzero(~fan[cell_id])
+    kept = faces[kept_rows]
+    cell = cell_id[edges.triangle]
+    take = fan[cell]
+    centre = v_mc + v_face + np.searchsorted(fan_ids, cell[take])
+    a, b, f = edges.a[take], edges.b[take], fp.edge[take]
+    plain = f < 0
+    split = ~plain
+    fans = [np.stack([a[plain], b[plain], centre[plain]], 1),
+            np.stack([a[split], v_mc + f[split], centre[split]], 1),
+            np.stack([v_mc + f[split], b[split], centre[split]], 1)]
+    out = np.concatenate([kept, *fans]).astype(np.int32)
+    from_triangle = edges.triangle[take]
+    origin = np.concatenate([kept_rows, from_triangle[plain], from_triangle[split],
+                             from_triangle[split]])
+    verts = np.concatenate([local, fp.position, centres])
+    stats = {"fan_cells": int(len(fan_ids)), "face_points": int(v_face)}
+    return SharpMesh(verts, out, fp.key, fp.on_seam, origin, stats)
+
+
+def check_fans(mesh: SharpMesh, marching_vertices: int, cells) -> list[str]:
+    """The premises of the no-fold argument: every face point strictly inside its face,
+    every cell point strictly inside its cell, and each new triangle with one vertex
+    of each kind it should have.  Returns what failed (empty: none)."""
+    problems = []
+    fp = mesh.local[marching_vertices:marching_vertices + len(mesh.face_keys)]
+    axis = mesh.face_keys % 3
+    node = np.stack(np.unravel_index(mesh.face_keys // 3, np.asarray(cells) + 1), axis=1)
+    rows = np.arange(len(fp))
+    off = fp - node
+    in_plane = np.abs(off[rows, axis]) == 0
+    others = np.ones_like(off, bool)
+    others[rows, axis] = False
+    within = np.all(np.where(others, (off > 0) & (off < 1), True), axis=1)
+    if not np.all(in_plane & within):
+        problems.append(f"{int(np.sum(~(in_plane & within)))} face points outside their faces")
+    centre_rows = np.flatnonzero(np.any(mesh.faces >= marching_vertices + len(fp), axis=1))
+    tri = mesh.faces[centre_rows]
+    centre = mesh.local[tri[:, 2]]
+    base = np.floor(centre)
+    if not np.all((centre - base > 0) & (centre - base < 1)):
+        problems.append("cell points on their cell's faces")
+    corners = mesh.local[tri[:, :2]]
+    if not np.all((corners >= base[:, None] - 1e-9) & (corners <= base[:, None] + 1 + 1e-9)):
+        problems.append("fan triangles reaching outside their cell")
+    return problems
