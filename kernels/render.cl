@@ -1,6 +1,14 @@
 // Sphere tracer.  The generated scene_sdf() (and nodes/noise.cl, for the
 // lighting texture) is pasted above this file.
 //
+// Stepping (trace, light_visibility): each sample gives a free radius r, a ball
+// around the point that holds no surface: f / L from scene_sdf, or, where the
+// generated scene_far exists (a scene with displacements), scene_far / L_far,
+// a lower bound of f that skips the noise (codegen.generate_far).  Far from the
+// displaced surface only scene_far is evaluated.  Steps are over-relaxed
+// (step_after) and checked: a step is kept only where the new ball reaches back
+// to the last one, so that every point passed lies in some free ball.
+//
 // One work-item traces a 4 x 4 tile of pixels as one packet of LANES = 16 rays:
 // every step evaluates scene_sdf() on 16 points at once, which PoCL turns into
 // SIMD code.  Lanes that are done are masked, and the packet stops when all of
@@ -30,6 +38,9 @@
 #define S_TEX_GAIN 32
 #define S_COLOR 33       // linear base colour (3)
 #define S_BACKGROUND 36  // linear background colour (3)
+#define S_RELAX 39       // largest over-relaxation factor omega of a step (1: none)
+#define S_INV_L_FAR 40   // 1 / Lipschitz bound of scene_far
+#define S_NEAR 41        // below this free radius from scene_far, scene_sdf is evaluated too
 
 #define I_WIDTH 0
 #define I_HEIGHT 1
@@ -84,43 +95,106 @@ inline void clip_to_box(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1
     *t1 = far;
 }
 
+// A lower bound of the free radius from scene_far, or -1 where there is none.
+inline vreal far_radius(v3 p, __global const real *F, __global const real *S) {
+#ifdef SCENE_HAS_FAR
+    return scene_far(p.x, p.y, p.z, F) * S[S_INV_L_FAR];
+#else
+    return (vreal)-1;
+#endif
+}
+
+// The free radius r at a sample: scene_far's where it is large enough (then *dist,
+// the SDF, is not evaluated: *evaluated is 0), else the larger of it and f / L
+// (both are free balls).  `force` lanes always evaluate the SDF.
+inline vreal free_radius(v3 p, vreal tol, vmask active, vmask force, __global const real *P,
+                         __global const real *F, __global const real *S, vreal *dist,
+                         vmask *evaluated) {
+    vreal r = far_radius(p, F, S);
+    vmask need = active & (force | (r < fmax((vreal)S[S_NEAR], tol)));
+    *evaluated = (vmask)0;
+    if (any(need)) {  // the SDF for all lanes: one SIMD evaluation costs the same
+        *dist = sdf_at(p, P);
+        *evaluated = active;
+        r = fmax(r, *dist * S[S_INV_L]);
+    }
+    return r;
+}
+
+// Over-relaxation (Keinert et al. 2014, "Enhanced sphere tracing"), checked.  The
+// last kept sample is at t_base with free radius r_base; the next is at t_base +
+// omega r_base.  A sample is kept where its ball reaches back to that one
+// (r_base + r >= t - t_base): the segment between lies in the two balls.  Else
+// the lane goes back to t_base + r_base, which the ball at t_base certifies,
+// with omega = 1.  omega follows the slope s of r along the ray (r falls by s per
+// unit of t; the next ball reaches back while omega <= 2 / (1 + s)), so that an
+// exact distance met head-on (s = 1) is not over-relaxed and wastes no samples.
+inline vmask keep_sample(vreal t, vreal r, vreal t_base, vreal r_base, vreal omega) {
+    return (omega <= 1) | (r_base + r >= t - t_base);
+}
+
+// A step that would leave [t, t1] unchecked is not over-relaxed: the sample past t1
+// is never taken, so the ray ends on what the ball at t certifies.
+inline vreal next_omega(vreal t, vreal r, vreal t_base, vreal r_base, real relax, vreal t1) {
+    vreal slope = fmax((r_base - r) / fmax(t - t_base, (vreal)1e-30f), (vreal)0);
+    vreal omega = clamp(0.95f * 2 / (1 + slope), (vreal)1, (vreal)relax);
+    return where(t + omega * r < t1, omega, (vreal)1);
+}
+
 // Where a march stopped: the hit's t and SDF value f, and the last two samples
 // in front of the surface (t_out with f_out > 0, then t_prev, f_prev; f = 0
 // where there is none).  refine_hit() starts from them.
 typedef struct { vreal t, f, t_out, f_out, t_prev, f_prev; } march_end;
 
-// Sphere-trace the live lanes from t0 to t1, stepping d / L so that a shape
-// with L > 1 is never stepped through.  With `exit_first`, a lane that starts
-// inside the solid first marches out of it (the solid around the camera is cut
-// away instead of filling the image) and only then looks for a surface.
+// Sphere-trace the live lanes from t0 to t1, stepping by free radii (f / L at
+// least) so that a shape with L > 1 is never stepped through.  With `exit_first`,
+// a lane that starts inside the solid first marches out of it (the solid around
+// the camera is cut away instead of filling the image) and only then looks for a
+// surface; those lanes step by |f| / L, not over-relaxed.
 inline march_end trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first,
-                       __global const real *P, __global const real *S, int max_steps,
+                       __global const real *P, __global const real *F,
+                       __global const real *S, int max_steps,
                        vmask *hit, vmask *out_of_steps, vmask *started_inside) {
-    real inv_l = S[S_INV_L];
+    real inv_l = S[S_INV_L], relax = S[S_RELAX];
     vmask active = live & (t < t1);
     vmask found = (vmask)0;
     vmask inside = (vmask)0;
     vreal f_hit = 0, t_out = t, f_out = 0, t_prev = t, f_prev = 0;
+    vreal t_base = t, r_base = 0, omega = 1;
     for (int i = 0; i < max_steps && any(active); i++) {
-        vreal dist = sdf_at(v3fma(d, t, o), P);
+        v3 q = v3fma(d, t, o);
         vreal tol = hit_tolerance(t, S);
-        if (i == 0 && exit_first) {  // only a ray from the camera itself (t = 0)
+        vreal dist = 0;
+        vmask evaluated;
+        // Only a ray from the camera itself (t = 0) can start inside.
+        vmask first = (i == 0 && exit_first) ? active : (vmask)0;
+        vreal r = free_radius(q, tol, active, first | inside, P, F, S, &dist, &evaluated);
+        if (i == 0 && exit_first) {
             inside = active & (dist < 0) & (t <= 0);
             *started_inside = inside;
         }
         // Leaving the solid: keep stepping until clear of its surface.
         inside &= dist < 4 * tol;
-        vmask outside = active & ~inside & (dist > 0);
+        vmask kept = active & (inside | keep_sample(t, r, t_base, r_base, omega));
+        vmask seen = kept & evaluated & ~inside;  // samples whose f counts
+        vmask outside = seen & (dist > 0);
         t_prev = where(outside, t_out, t_prev);
         f_prev = where(outside, f_out, f_prev);
         t_out = where(outside, t, t_out);
         f_out = where(outside, dist, f_out);
-        vmask now = active & ~inside & (dist < tol);
+        vmask now = seen & (dist < tol);
         f_hit = where(now, dist, f_hit);
         found |= now;
         active &= ~now;
-        vreal step = where(inside, fmax(fabs(dist), tol), dist) * inv_l;
-        t = where(active, t + step, t);
+        vmask back = active & ~kept;  // overshot: back to what the last ball certifies
+        vmask ahead = active & kept & ~inside;
+        vreal omega_next = where(ahead, next_omega(t, r, t_base, r_base, relax, t1), (vreal)1);
+        vreal t_next = where(inside, t + fmax(fabs(dist), tol) * inv_l,
+                             where(back, t_base + r_base, t + omega_next * r));
+        t_base = where(ahead, t, where(inside & active, t_next, t_base));
+        r_base = where(ahead, r, where(inside & active, (vreal)0, r_base));
+        omega = where(active, omega_next, omega);
+        t = where(active, t_next, t);
         active &= t < t1;
     }
     *hit = found;
@@ -219,23 +293,40 @@ inline v3 surface_normal(v3 p, vreal h, __global const real *P) {
 }
 
 // 1 where the light is seen from p, 0 where the solid blocks it.  Soft shadows
-// darken by the closest approach h of the shadow ray at distance t: min(k h / t).
-inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, __global const real *P,
+// darken by the closest approach of the shadow ray at distance t, in free radii r
+// (h / L where only scene_sdf is evaluated): min(k r / t).  They sample every
+// step (omega = 1); hard shadows step as the primary rays do.
+inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, vreal seen_tol,
+                              __global const real *P, __global const real *F,
                               __global const real *S, const int soft, int max_steps) {
-    real inv_l = S[S_INV_L], k = S[S_SOFTNESS];
+    real k = S[S_SOFTNESS], min_step = S[S_MIN_TOL];
+    real relax = soft ? 1 : S[S_RELAX];
     vreal lit = (vreal)1;
     vreal t = hit_tolerance((vreal)0, S);
     vreal b0, b1;
     clip_to_box(p, l, S, &b0, &b1);
     t1 = fmin(t1, b1);
     vmask active = live & (t < t1);
+    vreal t_base = t, r_base = 0, omega = 1;
     for (int i = 0; i < max_steps && any(active); i++) {
-        vreal h = sdf_at(v3fma(l, t, p), P);
-        vmask blocked = active & (h < hit_tolerance(t, S));
+        vreal tol = fmax(hit_tolerance(t, S), seen_tol);
+        vreal h = 0;
+        vmask evaluated;
+        vreal r = free_radius(v3fma(l, t, p), tol, active, (vmask)0, P, F, S, &h, &evaluated);
+        vmask kept = active & keep_sample(t, r, t_base, r_base, omega);
+        vmask blocked = kept & evaluated & (h < tol);
         lit = where(blocked, (vreal)0, lit);
-        if (soft) lit = where(active, fmin(lit, k * h * inv_l / t), lit);
+        if (soft) lit = where(kept, fmin(lit, k * r / t), lit);
         active &= ~blocked;
-        t = where(active, t + fmax(h * inv_l, (vreal)S[S_MIN_TOL]), t);
+        vmask back = active & ~kept;
+        vmask ahead = active & kept;
+        vreal omega_next = where(ahead, next_omega(t, r, t_base, r_base, relax, t1), (vreal)1);
+        vreal t_next = where(back, t_base + fmax(r_base, (vreal)min_step),
+                             t + omega_next * fmax(r, (vreal)min_step));
+        t_base = where(ahead, t, t_base);
+        r_base = where(ahead, r, r_base);
+        omega = where(active, omega_next, omega);
+        t = where(active, t_next, t);
         active &= t < t1;
     }
     return clamp(lit, (vreal)0, (vreal)1);
@@ -266,7 +357,7 @@ inline vreal lighting_texture(v3 p, __global const real *S, __global const int *
 
 // Phong lighting at hit points p with normal n, seen along d (toward p).
 inline v3 shade(v3 p, v3 n, v3 d, vreal t, vmask live, __global const real *P,
-                __global const real *S, __global const int *I, __global const real *lights) {
+                __global const real *F, __global const real *S, __global const int *I, __global const real *lights) {
     v3 base = v3load(S + S_COLOR);
     vreal texture = lighting_texture(p, S, I);
     vreal occlusion = I[I_AO] ? ambient_occlusion(p, n, P, S) : (vreal)1;
@@ -290,7 +381,7 @@ inline v3 shade(v3 p, v3 n, v3 d, vreal t, vmask live, __global const real *P,
         vreal facing = fmax(v3dot(n, l), (vreal)0);
         vmask lit = live & (facing > 0);
         if (!any(lit)) continue;
-        vreal seen = (I[I_SHADOWS] && light[7] != 0) ? light_visibility(start, l, reach, lit, P, S, I[I_SHADOWS] == 2,
+        vreal seen = (I[I_SHADOWS] && light[7] != 0) ? light_visibility(start, l, reach, lit, hit_tolerance(t, S), P, F, S, I[I_SHADOWS] == 2,
                                                      I[I_MAX_STEPS])
                                   : (vreal)1;
         v3 half_way = v3normalize(v3sub(l, d));
@@ -314,7 +405,7 @@ inline vreal srgb_encode(vreal c) {
 // Returns the linear colour; the first hit's distance, normal and status go to
 // *t_hit, *normal and *status.
 inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
-                   __global const real *S, __global const int *I, __global const real *lights,
+                   __global const real *F, __global const real *S, __global const int *I, __global const real *lights,
                    vreal *t_hit, v3 *normal, int16 *status) {
     real w = I[I_WIDTH], h = I[I_HEIGHT];
     vreal ndc_x = 2 * px / w - 1;
@@ -332,7 +423,7 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
         vreal t0, t1;
         clip_to_box(o, d, S, &t0, &t1);
         vmask hit, stuck, inside = (vmask)0;
-        march_end end = trace(o, d, t0, t1, live, bounce == 0, P, S, I[I_MAX_STEPS], &hit, &stuck,
+        march_end end = trace(o, d, t0, t1, live, bounce == 0, P, F, S, I[I_MAX_STEPS], &hit, &stuck,
                               &inside);
         // Depth, normal, shadow rays and reflections all start from the refined point.
         vreal t = (I[I_REFINE] && any(hit)) ? refine_hit(o, d, end, hit, t1, P, S) : end.t;
@@ -350,7 +441,7 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
         // A surface keeps (1 - k) of what reaches it and reflects k, except at the
         // last bounce, which keeps everything.
         real keep = bounce < bounces ? 1 - k : 1;
-        v3 c = shade(p, n, d, t, hit, P, S, I, lights);
+        v3 c = shade(p, n, d, t, hit, P, F, S, I, lights);
         colour = v3add(colour, v3scale(c, where(hit, weight * keep, (vreal)0)));
         live = hit;
         weight *= k;
@@ -363,7 +454,8 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
 
 __kernel void render(__global uchar *rgb, __global float *depth, __global float *normals,
                      __global uchar *status, __global const real *P, __global const real *S,
-                     __global const int *I, __global const real *lights) {
+                     __global const int *I, __global const real *lights,
+                     __global const real *F) {
     int width = I[I_WIDTH], height = I[I_HEIGHT], n = I[I_SUPERSAMPLE];
     int16 col = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
     int16 row = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
@@ -383,7 +475,7 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
         vreal sample_t;
         v3 sample_n;
         int16 sample_st;
-        v3 c = radiance(x + ox, y + oy, live, P, S, I, lights, &sample_t, &sample_n, &sample_st);
+        v3 c = radiance(x + ox, y + oy, live, P, F, S, I, lights, &sample_t, &sample_n, &sample_st);
         if (s >= 0) sum = v3add(sum, c);
         if (s < 0 || (n % 2 == 1 && s == (n * n) / 2)) {
             t = sample_t;

@@ -145,9 +145,16 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
     vreal ex = vload_real(g, dx), ey = vload_real(g, dy), ez = vload_real(g, dz);
     vreal a = 0, b = 1, va = vload_real(g, fa), vb = vload_real(g, fb);
     vreal last = 0;  // which end moved last: +1 a, -1 b (Illinois halves the other's value)
+    // A lane that has found f = 0 (to a thousandth of the gradient step) keeps that t,
+    // so that no lane's answer depends on its neighbours: two bricks computing the same
+    // edge in different lanes get the same bits.
+    vreal root = 0;
+    vmask done = (vmask)(0);
     for (int it = 0; it < steps; it++) {
         vreal t = clamp((a * vb - b * va) / (vb - va), a, b);
         vreal v = scene_sdf(x + t * ex, y + t * ey, z + t * ez, P);
+        root = where(done, root, t);
+        done = done | (fabs(v) <= (real)1e-3 * step);
         vmask move_a = (v < 0) == (va < 0);
         vb = where(move_a && last > 0, vb * (real)0.5, vb);
         va = where(!move_a && last < 0, va * (real)0.5, va);
@@ -156,8 +163,10 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
         b = where(move_a, b, t);
         vb = where(move_a, vb, v);
         last = where(move_a, (vreal)1, (vreal)-1);
+        if (all(done)) break;  // linear along the edge (flat faces): one step
     }
-    vreal t = clamp((a * vb - b * va) / (vb - va), (real)0.001, (real)0.999);
+    vreal t = where(done, root, (a * vb - b * va) / (vb - va));
+    t = clamp(t, (real)0.001, (real)0.999);
     vreal px = x + t * ex, py = y + t * ey, pz = z + t * ez;
     vreal f0 = scene_sdf(px + step, py - step, pz - step, P);
     vreal f1 = scene_sdf(px - step, py - step, pz + step, P);
@@ -170,4 +179,23 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
     vstore_real(gx / norm, g, gx_out);
     vstore_real(gy / norm, g, gy_out);
     vstore_real(gz / norm, g, gz_out);
+}
+
+// For sharp features (sdfmesh/sharp.py), one work-item per triangle of a brick: the
+// flat id of the cell it lies in (the floor of its centroid: no triangle has all three
+// corners on one face of its cell) and whether its corners' gradients disagree by more
+// than cos_flat (only such triangles can be near a feature), so that the host looks
+// at a few per cent of the triangles instead of all of them.
+__kernel void sharp_triangles(__global int *cell, __global uchar *bent,
+                              __global const int *faces, __global const float *position,
+                              __global const float *normals, const int cj, const int ck,
+                              const float cos_flat, const int n) {
+    int t = get_global_id(0);
+    if (t >= n) return;
+    int a = faces[3 * t], b = faces[3 * t + 1], c = faces[3 * t + 2];
+    float3 centre = (vload3(a, position) + vload3(b, position) + vload3(c, position)) / 3.0f;
+    int3 q = convert_int3(floor(centre));
+    cell[t] = (q.x * cj + q.y) * ck + q.z;
+    float3 na = vload3(a, normals), nb = vload3(b, normals), nc = vload3(c, normals);
+    bent[t] = fmin(dot(na, nb), fmin(dot(nb, nc), dot(nc, na))) < cos_flat;
 }

@@ -279,7 +279,7 @@ def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
         piece.seam_keys = (piece.keys[piece.topology.seam_from], piece.keys[piece.topology.seam_to])
         piece.local_keys = None
     if piece.sharpened is not None:
-        _take_sharp(piece)
+        _take_sharp(piece)  # and its seam half-edges, split where face points are
     piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
     piece.timings["certify"] = time.perf_counter() - clock
     return piece
@@ -310,8 +310,12 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
         moved = worker.hermite.onto_surface(*scene, tolerance, plane)
         return (moved - grid.origin) / grid.h - start
 
-    mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface)
     cells = np.asarray(sampled.shape) - 2 * halo - 1
+    local = node.astype(np.float64)
+    local[rows, axis] += t
+    triangles = worker.hermite.triangles(faces, local, normals, cells)
+    mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface,
+                         triangles=triangles)
     problems = sharp.check_fans(mesh, len(node), cells)
     if problems:  # the construction's premises: a bug, never the user's input
         raise RuntimeError("sharp features broke their own rules: " + "; ".join(problems))
@@ -324,13 +328,16 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     seam_node = _on_brick_faces(node, axis, cells)
     on_seam = np.concatenate([seam_node, mesh.face_on_seam, np.zeros(cell_points, bool)])
     verts = _scene_units(plan.grid, start, mesh.local)
-    return (verts, all_keys, on_seam, mesh.faces, mesh.origin), mesh.stats
+    return (verts, all_keys, on_seam, mesh.faces, mesh.origin, mesh.split), mesh.stats
 
 
 def _take_sharp(piece: BrickMesh):
     """The certified marching-cubes mesh gives way to its sharp version: the same
     topology (sdfmesh/sharp.py says why), other triangles."""
-    verts, keys, on_seam, faces, origin = piece.sharpened
+    verts, keys, on_seam, faces, origin, split = piece.sharpened
+    if piece.topology is not None:
+        _split_seams(piece.topology, split, keys, len(verts))
+        piece.seam_keys = (keys[piece.topology.seam_from], keys[piece.topology.seam_to])
     keys = keys.copy()
     keys[~on_seam] = -1
     piece.verts, piece.keys, piece.on_seam, piece.faces = verts, keys, on_seam, faces
@@ -341,6 +348,22 @@ def _take_sharp(piece: BrickMesh):
         if top.triangle_part is not None:
             top.triangle_part = top.triangle_part[origin]
     piece.sharpened = None
+
+
+def _split_seams(top: certify.BrickTopology, split, keys, vertices):
+    """A seam half-edge a -> b with a face point f is now a -> f and f -> b: the seam
+    check across bricks then also proves that both sides put the same face points."""
+    if not len(split) or not len(top.seam_from):
+        return
+    packed = top.seam_from.astype(np.int64) * vertices + top.seam_to
+    split_packed = split[:, 0].astype(np.int64) * vertices + split[:, 1]
+    order = np.argsort(split_packed)
+    at = np.minimum(np.searchsorted(split_packed[order], packed), len(order) - 1)
+    hit = split_packed[order][at] == packed
+    f = split[order[at[hit]], 2]
+    top.seam_from = np.concatenate([top.seam_from[~hit], top.seam_from[hit], f])
+    top.seam_to = np.concatenate([top.seam_to[~hit], f, top.seam_to[hit]])
+    top.seam_part = np.concatenate([top.seam_part[~hit], top.seam_part[hit], top.seam_part[hit]])
 
 
 def _on_brick_faces(node, axis, cells) -> np.ndarray:

@@ -220,6 +220,26 @@ class Node:
         """Append this node's lines to the emitter; return the variable holding the distance."""
         raise NotImplementedError
 
+    # -- a cheap stand-in, for stepping (kernels/render.cl) ----------------------------
+    def far_tree(self) -> tuple[Node, float]:
+        """(c, e): a tree c with |f - c| <= e everywhere, and cheaper than f where the scene
+        has displacements (c leaves them out: a displaced shape is within the noise's
+        amplitude of its base).  Where c - e > 0 the solid is at least (c - e) / L_c away,
+        L_c being c's own Lipschitz bound (1 for a displaced sphere, against 10 for the
+        rock), so the tracer steps by that without evaluating f.  A node is its own
+        stand-in (e = 0) unless its class says how to combine its children's."""
+        return self, 0.0
+
+    def _far_rebuilt(self, scale: float = 1.0) -> tuple[Node, float]:
+        """The same node over its children's stand-ins, e = scale * the largest child e.
+        For nodes whose value moves by at most max |child change| (min, max, smooth
+        blends, negation, rigid motions, offsets), times `scale` (uniform scale)."""
+        parts = [c.far_tree() for c in self.children]
+        if all(t is c for (t, _), c in zip(parts, self.children)):
+            return self, 0.0
+        rebuilt = type(self)(*(t for t, _ in parts), path=self.path, **self.values)
+        return rebuilt, scale * max(e for _, e in parts)
+
     # -- the tree ------------------------------------------------------------
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"type": self.type_name}
@@ -482,6 +502,11 @@ class _Combine(Node):
     def reference(self, p):
         return self._folded(p, self.children)
 
+    def far_tree(self):
+        # min, max and the smooth blends move by at most the largest change of a child
+        # (their partial derivatives are >= 0 and sum to 1), and a difference negates.
+        return self._far_rebuilt()
+
     def fold_format(self, em) -> str:
         return self.cl_fold
 
@@ -646,6 +671,9 @@ class _Transform(Node):
     def is_exact(self):
         return self.child.is_exact()
 
+    def far_tree(self):
+        return self._far_rebuilt()  # moving the point, or adding a constant, keeps |f - c|
+
 
 @register
 class Translate(_Transform):
@@ -731,6 +759,9 @@ class Scale(_Transform):
 
     def reference(self, p):
         return self.child.reference(p / self.factor) * self.factor
+
+    def far_tree(self):
+        return self._far_rebuilt(self.factor)  # values are scaled by the factor
 
     def smallest_feature(self):
         f = self.child.smallest_feature()
@@ -971,6 +1002,11 @@ class Displace(Node):
 
     def is_exact(self):
         return self.amplitude == 0 and self.children[0].is_exact()
+
+    def far_tree(self):
+        # The fBM is normalised to [-1, 1]: the displacement is at most the amplitude.
+        base, e = self.children[0].far_tree()
+        return base, e + self.amplitude
 
     def reference(self, p):
         disp = reference_noise.fbm_displacement(p, self.amplitude, self.frequency, self.octaves,

@@ -33,7 +33,7 @@ import numpy as np
 
 from .camera import (Camera, _show, box_corners, check_count, check_number, check_vec3,
                      finite_bounds, frame_points, framing_box)
-from .codegen import generate
+from .codegen import generate, generate_far
 from .errors import SceneError, UsageError
 from .export import atomic_write, check_output_path
 from .kernels import read_kernel
@@ -48,6 +48,10 @@ MAX_SIDE = 32768            # pixels along either side
 MIN_TOLERANCE_SCALE = 1e-5  # the absolute hit tolerance near the camera, times the scene size
 TILE = 4                    # a work-item traces a TILE x TILE block of pixels (16 lanes)
 MAX_LIGHTS = 16
+STEPPING = ("bounds", "lipschitz")
+# The largest over-relaxation of a step (kernels/render.cl: step_after).  Each step is
+# checked, and omega follows the measured slope, so this only caps it.
+MAX_RELAX = 1.9
 PROBE_CELLS = 32            # the default camera probes the SDF on 32^3 points to frame the solid
 # Bytes per pixel of one render: rgb 3, depth 4, normals 12, status 1.
 BYTES_PER_PIXEL = 20
@@ -371,20 +375,36 @@ STATUS_MISS, STATUS_HIT, STATUS_OUT_OF_STEPS, STATUS_STARTED_INSIDE = 0, 1, 2, 4
 
 # -- the renderer -------------------------------------------------------------------------
 class Renderer:
-    """A scene compiled once for sphere tracing; call render() for each frame."""
+    """A scene compiled once for sphere tracing; call render() for each frame.
 
-    def __init__(self, root: Node, runtime: Runtime | None = None):
+    stepping="bounds" (the default) steps by the larger of f / L and what the scene's
+    cheap stand-in allows (codegen.generate_far: a displaced shape without its noise,
+    minus the noise's amplitude), over-relaxed and checked (kernels/render.cl).
+    stepping="lipschitz" is the plain d / L sphere tracer of before, for comparison.
+    """
+
+    def __init__(self, root: Node, runtime: Runtime | None = None, stepping: str = "bounds"):
+        if stepping not in STEPPING:
+            raise UsageError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
         self.root = root
+        self.stepping = stepping
         self.runtime = runtime or default_runtime()
         generated = generate(root)
+        self.far = generate_far(root) if stepping == "bounds" else None
         parts = [generated.source]
         if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
             parts.append(read_kernel("nodes/noise.cl"))
+        if self.far is not None:
+            parts.append(self.far.source)
         parts.append(read_kernel("render.cl"))
         self.program = self.runtime.build("\n".join(parts))
         cl = self.runtime.cl
         self._kernel = cl.Kernel(self.program, "render")  # fetched once: attribute access rebuilds it
         self._params = self._input(generated.params.astype(np.float32))
+        far_params = self.far.params if self.far is not None else np.zeros(1)
+        self._far_params = self._input(far_params.astype(np.float32))
+        # Over-relaxation cap: 1 means none (the old tracer).
+        self.relax = MAX_RELAX if stepping == "bounds" else 1.0
         self.lipschitz = float(root.lipschitz())
         # Hits move onto f = 0 where f is a distance bound; a distance estimate's zero
         # set lies deep inside the shell it is drawn at (kernels/render.cl: refine_hit).
@@ -422,7 +442,7 @@ class Renderer:
         names = ("rgb", "depth", "normals", "status")
         bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]
         inputs = [self._input(s), self._input(i), self._input(lights)]
-        self._kernel.set_args(*bufs[:4], self._params, *inputs)
+        self._kernel.set_args(*bufs[:4], self._params, *inputs, self._far_params)
         launch(queue, self._kernel, global_size)  # small work-groups: runtime.local_size
         for n, b in zip(names, bufs):
             cl.enqueue_copy(queue, out[n], b)
@@ -441,7 +461,7 @@ class Renderer:
             [max_distance, 1.0 / self.lipschitz, tolerance, MIN_TOLERANCE_SCALE * max(1.0, self.radius),
              st.ambient, st.diffuse, st.specular, st.shininess, st.softness, st.reflectivity,
              st.ao_strength, ao_distance, st.texture, st.texture_frequency, 2.0 ** -st.texture_hurst],
-            st.base_color(), st.background]).astype(np.float32)
+            st.base_color(), st.background, self._stepping_settings()]).astype(np.float32)
         steps = st.max_steps or auto_max_steps(self.lipschitz)
         i = np.array([camera.width, camera.height, steps, SHADOW_MODES.index(st.shadows),
                       st.reflection_depth, int(st.ao), st.texture_octaves if st.texture > 0 else 0,
@@ -454,6 +474,14 @@ class Renderer:
             row[4:7] = np.asarray(light.color) * light.intensity
             row[7] = 1 if light.shadows else 0
         return s, i, lights.ravel()
+
+    def _stepping_settings(self) -> list[float]:
+        """S_RELAX, S_INV_L_FAR, S_NEAR (kernels/render.cl).  scene_far steps alone while
+        its free radius is at least 2 e / L: what f / L could give at most where scene_far
+        is 0 (there f <= 2 e, e being the displacements' amplitude)."""
+        if self.far is None:
+            return [self.relax, 0.0, math.inf]
+        return [self.relax, 1.0 / self.far.lipschitz, 2 * self.far.slack / self.lipschitz]
 
 
 def auto_max_steps(lipschitz: float) -> int:

@@ -42,6 +42,7 @@ import numpy as np
 
 from .runtime import launch
 
+COS_FLAT = np.cos(np.radians(2.0))  # a triangle whose corners' gradients agree this well
 COS_CELL = np.cos(np.radians(30.0))  # a cell's gradients this far from their mean: a feature
 COS_FACE = np.cos(np.radians(30.0))  # a face segment's tangents this far apart: a face point
 INSIDE = 1e-3  # face and cell points kept this far (in voxels) inside their face or cell
@@ -63,6 +64,7 @@ class SharpMesh:
     face_keys: np.ndarray  # (P,) local face keys of the face points: node key * 3 + normal axis
     face_on_seam: np.ndarray  # (P,) bool
     origin: np.ndarray  # (F,) the marching-cubes triangle each triangle replaces (or is)
+    split: np.ndarray  # (S, 3) half-edges a -> b that became a -> f -> b: a, b, f
     stats: dict
 
 
@@ -72,6 +74,7 @@ class HermiteSampler:
     def __init__(self, evaluator):
         self.evaluator = evaluator
         self._kernel = evaluator.runtime.cl.Kernel(evaluator.program, "edge_hermite")
+        self._triangles = evaluator.runtime.cl.Kernel(evaluator.program, "sharp_triangles")
 
     def edges(self, first: np.ndarray, axis: np.ndarray, fa: np.ndarray, fb: np.ndarray,
               grid) -> tuple[np.ndarray, np.ndarray]:
@@ -81,6 +84,25 @@ class HermiteSampler:
         step[np.arange(len(first)), axis] = grid.h
         return self._run(grid.origin + grid.h * first, step, fa, fb, GRADIENT_STEP * grid.h,
                          EDGE_STEPS)
+
+    def triangles(self, faces: np.ndarray, local: np.ndarray, normals: np.ndarray,
+                  cells) -> tuple[np.ndarray, np.ndarray]:
+        """Each triangle's flat cell id and whether it bends (kernel sharp_triangles)."""
+        ev = self.evaluator
+        cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
+        n = len(faces)
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        inputs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(a, dtype=dt))
+                  for a, dt in ((faces, np.int32), (local, np.float32), (normals, np.float32))]
+        cell = np.empty(max(n, 1), np.int32)
+        bent = np.empty(max(n, 1), np.uint8)
+        outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, a.nbytes) for a in (cell, bent)]
+        self._triangles.set_args(*outs, *inputs, np.int32(cells[1]), np.int32(cells[2]),
+                                 np.float32(COS_FLAT), np.int32(n))
+        launch(queue, self._triangles, (-(-n // 64) * 64,))
+        cl.enqueue_copy(queue, cell, outs[0])
+        cl.enqueue_copy(queue, bent, outs[1])
+        return cell[:n].astype(np.int64), bent[:n].astype(bool)
 
     def onto_surface(self, inner: np.ndarray, point: np.ndarray, far: np.ndarray,
                      tolerance: float, plane: np.ndarray) -> np.ndarray:
@@ -136,7 +158,8 @@ class HermiteSampler:
 
 
 def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.ndarray,
-            t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None) -> SharpMesh:
+            t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None,
+            triangles=None) -> SharpMesh:
     """The brick's mesh with face and cell points.
 
     samples: the brick's samples with HALO layers around them; node, axis: each
@@ -145,28 +168,55 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     vertex that the neighbouring bricks give the same vertex (its global key),
     so that a shared face is computed from its two vertices in the same order;
     surface(start, end): where segments (brick voxel coordinates) cross f = 0, as a
-    fraction of the way (NaN: they do not), to put feature points on the surface.
+    fraction of the way (NaN: they do not), to put feature points on the surface;
+    triangles: each triangle's flat cell id and whether its corners' gradients
+    disagree (HermiteSampler.triangles; computed here when not given).
     """
     cells = np.asarray(samples.shape) - 2 * HALO - 1
     local = node.astype(np.float64)
     local[np.arange(len(node)), axis] += t
     signs = samples < 0
 
-    tri_cell = _triangle_cells(node, axis, faces)
-    cell_id = np.ravel_multi_index(tri_cell.T, cells)
-    edges = _boundary_half_edges(node, axis, faces, tri_cell)
     n_cells = int(np.prod(cells))
-    triangles_in = np.bincount(cell_id, minlength=n_cells)
-    boundary_in = np.bincount(cell_id[edges.triangle], minlength=n_cells)
-    single = (boundary_in - triangles_in) == 2  # one disk: T = B - 2
+    if triangles is None:
+        triangles = _triangle_info(node, axis, faces, normals, cells)
+    cell_id, bent = triangles
+    # Only cells with a bent triangle can hold a feature or a face point: a sheet of
+    # triangles that each bend by under FLAT bends by under 6 FLAT (no polygon has more
+    # corners), and a face point needs its two ends' gradients far apart.
+    marked = np.zeros(n_cells, bool)
+    marked[cell_id[bent]] = True
+    near = np.flatnonzero(marked[cell_id])
+    # The cells looked at get compact numbers ("slots"): per-cell arrays are that long.
+    ids, tri_slot = np.unique(cell_id[near], return_inverse=True)
+    tri_slot = tri_slot.ravel()
+    tri_cell = np.stack(np.unravel_index(ids[tri_slot], cells), axis=1)
+    edges = _boundary_half_edges(node, axis, faces[near], tri_cell)
+    edges.slot = tri_slot[edges.triangle]
+    edges.triangle = near[edges.triangle]
+    m = len(ids)
+    single = (np.bincount(edges.slot, minlength=m) - np.bincount(tri_slot, minlength=m)) == 2
+    # (one disk: T = B - 2)
 
-    face_points = _face_points(edges, local, normals, order, node, cells, signs, single, surface)
-    feature = _feature_cells(edges, cell_id, normals, n_cells)
-    fan = single & (feature | np.isin(np.arange(n_cells), face_points.cells))
-    centres = _cell_points(edges, cell_id, local, normals, fan, cells, surface)
-    mesh = _assemble(local, faces, cell_id, edges, fan, face_points, centres, cells)
-    mesh.stats.update(feature_cells=int(np.sum(fan & feature)))
+    face_points = _face_points(edges, local, normals, order, cells, signs, single, ids, surface)
+    feature = _feature_cells(edges, normals, m)
+    feature_cells = int(np.sum(single & feature))
+    feature[face_points.cells] = True
+    fan = single & feature
+    centres = _cell_points(edges, local, normals, fan, ids, cells, surface)
+    fan_triangle = np.zeros(len(faces), bool)
+    fan_triangle[near] = fan[tri_slot]
+    mesh = _assemble(local, faces, fan_triangle, edges, fan, face_points, centres)
+    mesh.stats.update(feature_cells=feature_cells)
     return mesh
+
+
+def _triangle_info(node, axis, faces, normals, cells):
+    """What kernels/sample.cl sharp_triangles gives, in NumPy."""
+    cell_id = np.ravel_multi_index(_triangle_cells(node, axis, faces).T, cells)
+    n = normals[faces]
+    dots = np.stack([np.sum(n[:, i] * n[:, (i + 1) % 3], axis=1) for i in range(3)], axis=1)
+    return cell_id, dots.min(axis=1) < COS_FLAT
 
 
 @dataclass
@@ -179,6 +229,7 @@ class _HalfEdges:
     cell: np.ndarray  # (H, 3) the cell
     axis: np.ndarray  # (H,) the face's normal axis
     side: np.ndarray  # (H,) 0: the cell's low face on that axis, 1: its high face
+    slot: np.ndarray | None = None  # (H,) the cell's compact number
 
 
 def _triangle_cells(node, axis, faces) -> np.ndarray:
@@ -241,8 +292,8 @@ def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
     return case
 
 
-def _face_points(edges: _HalfEdges, local, normals, order, node, cells, signs,
-                 single, surface) -> _FacePoints:
+def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single, ids,
+                 surface) -> _FacePoints:
     h = len(edges.a)
     none = _FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
                        np.zeros(0, bool), np.zeros(0, np.int64))
@@ -280,8 +331,8 @@ def _face_points(edges: _HalfEdges, local, normals, order, node, cells, signs,
     ok &= ~_ambiguous(signs, face_node, d)
     across = edges.cell.copy()
     across[rows, d] += 2 * edges.side - 1
-    ok &= single[np.ravel_multi_index(edges.cell.T, cells)]
-    ok &= _single_across(across, cells, signs, single)
+    ok &= single[edges.slot]
+    ok &= _single_across(across, cells, signs, single, ids)
     if not ok.any():
         return none
     samples = cells + 1
@@ -298,7 +349,7 @@ def _face_points(edges: _HalfEdges, local, normals, order, node, cells, signs,
     edge = np.full(h, -1)
     edge[ok] = index.ravel()
     on_seam = (face_node[picked, d[picked]] == 0) | (face_node[picked, d[picked]] == cells[d[picked]])
-    holders = np.unique(np.ravel_multi_index(edges.cell[ok].T, cells))  # both sides' half-edges
+    holders = np.unique(edges.slot[ok])  # both sides' half-edges
     return _FacePoints(edge, position, unique, on_seam, holders)
 
 
@@ -348,40 +399,40 @@ def _ambiguous(signs, face_node, d) -> np.ndarray:
     return (s00 == s11) & (s10 == s01) & (s00 != s10)
 
 
-def _single_across(across, cells, signs, single) -> np.ndarray:
+def _single_across(across, cells, signs, single, ids) -> np.ndarray:
     """Is the cell on the other side of each face one sheet?  In the brick: counted from
     its triangles; beyond the brick's faces: from its corners' case (the halo)."""
     inside = np.all((across >= 0) & (across < cells), axis=1)
     result = np.zeros(len(across), bool)
-    result[inside] = single[np.ravel_multi_index(across[inside].T, cells)]
+    flat = np.ravel_multi_index(across[inside].T, cells)
+    slot = np.minimum(np.searchsorted(ids, flat), len(ids) - 1)
+    result[inside] = (ids[slot] == flat) & single[slot]  # a cell not looked at: not a feature
     result[~inside] = sheets_per_case()[_case(signs, across[~inside])] == 1
     return result
 
 
-def _feature_cells(edges: _HalfEdges, cell_id, normals, n_cells) -> np.ndarray:
-    """Cells whose crossings' gradients spread: some gradient is far from their mean."""
-    cell = cell_id[edges.triangle]
+def _feature_cells(edges: _HalfEdges, normals, m) -> np.ndarray:
+    """Cells (slots) whose crossings' gradients spread: one far from their mean."""
     n = normals[edges.a]
-    mean = np.stack([np.bincount(cell, weights=n[:, i], minlength=n_cells) for i in range(3)], 1)
+    mean = np.stack([np.bincount(edges.slot, weights=n[:, i], minlength=m) for i in range(3)], 1)
     mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-30)[:, None]
-    spread = np.ones(n_cells)
-    np.minimum.at(spread, cell, np.sum(n * mean[cell], axis=1))
+    spread = np.ones(m)
+    np.minimum.at(spread, edges.slot, np.sum(n * mean[edges.slot], axis=1))
     return spread < COS_CELL
 
 
-def _cell_points(edges: _HalfEdges, cell_id, local, normals, fan, cells, surface) -> np.ndarray:
+def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface) -> np.ndarray:
     """The quadric error minimiser of every fan cell's crossings, clamped into the cell
-    (in the brick's voxel coordinates); one row per fan cell, in flat-id order."""
-    fan_ids = np.flatnonzero(fan)
-    if not len(fan_ids):
+    (in the brick's voxel coordinates); one row per fan cell, in slot order."""
+    fan_slots = np.flatnonzero(fan)
+    if not len(fan_slots):
         return np.zeros((0, 3))
-    cell = cell_id[edges.triangle]
-    take = fan[cell]
-    slot = np.searchsorted(fan_ids, cell[take])
-    corner = np.stack(np.unravel_index(fan_ids, cells), axis=1).astype(np.float64)
+    take = fan[edges.slot]
+    slot = np.searchsorted(fan_slots, edges.slot[take])
+    corner = np.stack(np.unravel_index(ids[fan_slots], cells), axis=1).astype(np.float64)
     p = local[edges.a[take]] - corner[slot]  # each crossing once per sheet: the starts
     n = normals[edges.a[take]]
-    m = len(fan_ids)
+    m = len(fan_slots)
     a = np.zeros((m, 3, 3))
     for i in range(3):
         for j in range(i, 3):
@@ -402,14 +453,16 @@ def _cell_points(edges: _HalfEdges, cell_id, local, normals, fan, cells, surface
     return corner + x
 
 
-def _assemble(local, faces, cell_id, edges, fan, fp: _FacePoints, centres, cells) -> SharpMesh:
+def _assemble(local, faces, fan_triangle, edges, fan, fp: _FacePoints, centres) -> SharpMesh:
+    """Marching cubes' triangles outside fan cells, then each fan cell's boundary
+    half-edges a -> b (or a -> f -> b) joined to its point: (a, b, p) keeps a -> b, so
+    the fans are oriented as the triangles they replace."""
     v_mc, v_face = len(local), len(fp.position)
-    fan_ids = np.flatnonzero(fan)
-    kept_rows = np.flatnonzero(~fan[cell_id])
+    fan_slots = np.flatnonzero(fan)
+    kept_rows = np.flatnonzero(~fan_triangle)
     kept = faces[kept_rows]
-    cell = cell_id[edges.triangle]
-    take = fan[cell]
-    centre = v_mc + v_face + np.searchsorted(fan_ids, cell[take])
+    take = fan[edges.slot]
+    centre = v_mc + v_face + np.searchsorted(fan_slots, edges.slot[take])
     a, b, f = edges.a[take], edges.b[take], fp.edge[take]
     plain = f < 0
     split = ~plain
@@ -421,8 +474,9 @@ def _assemble(local, faces, cell_id, edges, fan, fp: _FacePoints, centres, cells
     origin = np.concatenate([kept_rows, from_triangle[plain], from_triangle[split],
                              from_triangle[split]])
     verts = np.concatenate([local, fp.position, centres])
-    stats = {"fan_cells": int(len(fan_ids)), "face_points": int(v_face)}
-    return SharpMesh(verts, out, fp.key, fp.on_seam, origin, stats)
+    stats = {"fan_cells": int(len(fan_slots)), "face_points": int(v_face)}
+    split_edges = np.stack([a[split], b[split], v_mc + f[split]], axis=1)
+    return SharpMesh(verts, out, fp.key, fp.on_seam, origin, split_edges, stats)
 
 
 def check_fans(mesh: SharpMesh, marching_vertices: int, cells) -> list[str]:

@@ -9,7 +9,10 @@ are few and simple, and it adds no dependency) that serves the page in
     GET  /api/scene    the scene's numeric parameters with slider ranges, the camera,
                        the lighting and the limits
     POST /api/render   parameters + camera + lighting -> PNG (image/png); the tracer's
-                       time in the X-Render-Ms header
+                       time in the X-Render-Ms header.  "draft": true (the page's frames
+                       while a slider or the camera moves) stops rays within a pixel of
+                       the surface instead of half a pixel: cheaper for high-L scenes,
+                       the silhouette at most about a pixel fuller
     POST /api/mesh     parameters + resolution -> GLB (model/gltf-binary); a summary of
                        the mesh report in the X-Sdfmesh-Report header (JSON)
     POST /api/export   the same validated export as `sdfmesh mesh`, as a download;
@@ -60,8 +63,13 @@ from .render import settings_from_table, view_from_table
 from .scene import Scene, apply_override, load_scene, parse_toml, scene_from_table
 
 WEB_ROOT = Path(__file__).resolve().parent / "web"
-VIEW_WIDTH, VIEW_HEIGHT = 640, 480     # the sharp frame; drafts are a fraction of it
+# The camera's shape for /api/scene (4:3); the page renders at its panel's displayed size
+# times devicePixelRatio, within Limits.max_pixels, and drafts at a fraction of that.
+VIEW_WIDTH, VIEW_HEIGHT = 640, 480
 COMPARE_WIDTH, COMPARE_HEIGHT = 160, 120
+# The page's drafts are multiples of 16 pixels wide: 4-pixel tiles in work-groups of 4, 8 or 16
+# (runtime.local_size); a frame of each of these widths prepares all three (ViewState.warm_up).
+DRAFT_WARM_WIDTHS = (16, 32, 64)
 MESH_RESOLUTION = 96                   # the page's first resolution (the scene's, if lower)
 MAX_BODY_BYTES = 64 * 1024             # a request is a few parameters, never more
 CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -325,16 +333,36 @@ class ViewState:
     def render_png(self, data: dict) -> tuple[bytes, float]:
         """The PNG, and the seconds the tracer took (the rest is HTTP and PNG encoding)."""
         check_fields(data, {"params", "camera", "width", "height", "shadows", "reflections",
-                            "ao", "time"})
+                            "ao", "time", "draft"})
         scene, _ = self.scene_with(data.get("params"))
         width = check_count(data.get("width", VIEW_WIDTH), "width")
         height = check_count(data.get("height", VIEW_HEIGHT), "height")
         self.check_image_size(width, height)
         camera = parse_camera(data.get("camera"), width, height)
         settings = self.lighting(data)
+        draft = data.get("draft", False)
+        if not isinstance(draft, bool):
+            raise SceneError("draft", f"must be true or false, got {json.dumps(draft)}")
+        if draft:
+            settings = replace(settings, hit_tolerance=draft_tolerance(camera, settings))
         with self._render_lock:
             result = self._renderer_for(scene.root).render(camera, settings)
         return png_bytes(result.rgb), result.seconds
+
+    def warm_up(self, widths=DRAFT_WARM_WIDTHS):
+        """Build the scene's program and let the OpenCL driver prepare the work-group
+        shapes of the page's drafts, before the page asks: PoCL compiles each new
+        work-group size on first use (about 0.4 s each here), which would otherwise stall
+        the first drag.  Tiny frames, one at a time, under the render lock."""
+        from .render import make_camera
+
+        camera = make_camera(self.scene.root, {**self.view, "width": VIEW_WIDTH,
+                                               "height": VIEW_HEIGHT})
+        settings = replace(self.settings, shadows="none", reflection_depth=0, ao=False)
+        for width in widths:
+            small = replace(camera, width=width, height=max(1, width * 3 // 4))
+            with self._render_lock:
+                self._renderer_for(self.scene.root).render(small, settings)
 
     def check_image_size(self, width: int, height: int):
         lim = self.limits
@@ -403,6 +431,14 @@ class ViewState:
         if need > budget:
             raise OverBudget(f"resolution: {resolution} needs about {format_bytes(need)}, more "
                              f"than the memory budget of {format_bytes(budget)}")
+
+
+def draft_tolerance(camera: Camera, settings) -> float:
+    """Twice the hit tolerance of a sharp frame (a pixel's footprint instead of half)."""
+    from .render import default_tolerance
+
+    base = settings.hit_tolerance or default_tolerance(camera, settings.supersample)
+    return min(0.1, 2 * base)
 
 
 def _finite_or_none(v):

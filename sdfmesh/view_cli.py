@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
 from .errors import UsageError
 
@@ -46,6 +47,7 @@ def run(args) -> int:
     state = ViewState(args.scene, args.set, limits, start_worker=False)
     server = make_server(state, args.host, args.port)
     state.worker.start()
+    threading.Thread(target=state.warm_up, name="sdfmesh-warm-up", daemon=True).start()
     if not args.quiet:
         print(f"sdfmesh view: serving {state.scene.source} at {server.url}  (Ctrl-C stops)",
               flush=True)

@@ -207,6 +207,7 @@ def test_vec3_components_are_separate_sliders():
     ({"reflections": 9}, "render.reflection_depth: must be <= 8, got 9"),
     ({"ao": 1}, "render.ao: must be true or false, got 1"),
     ({"width": 0}, "width: must be >= 1, got 0"),
+    ({"draft": 1}, "draft: must be true or false, got 1"),
     ({"colour": "red"}, "colour: unknown field"),
 ])
 def test_a_bad_render_parameter_is_400_naming_the_field(server, change, message):
@@ -277,6 +278,32 @@ def test_render_returns_a_png_of_the_requested_size(server):
     img = render(server, width=80, height=50)
     assert img.shape == (50, 80, 3)
     assert img.std() > 10  # the sponge is in the picture, not just the background
+
+
+def test_a_draft_stops_rays_within_a_pixel_instead_of_half():
+    from dataclasses import replace
+
+    from sdfmesh.camera import Camera
+    from sdfmesh.render import RenderSettings, default_tolerance
+    from sdfmesh.view import draft_tolerance
+
+    camera = Camera(position=(0, 0, 4), target=(0, 0, 0), width=64, height=48)
+    assert draft_tolerance(camera, RenderSettings()) == pytest.approx(
+        2 * default_tolerance(camera))
+    assert draft_tolerance(camera, replace(RenderSettings(), hit_tolerance=0.002)) == 0.004
+    assert draft_tolerance(camera, replace(RenderSettings(), hit_tolerance=0.08)) == 0.1
+
+
+def test_a_draft_render_is_a_png_of_the_requested_size(server):
+    img = render(server, width=48, height=36, draft=True, shadows="none")
+    assert img.shape == (36, 48, 3) and img.std() > 10
+
+
+def test_warm_up_renders_the_draft_shapes_without_a_page():
+    state = ViewState(MENGER, ["sdf.level=1"], start_worker=False)
+    assert state._renderer is None
+    state.warm_up((16, 32))
+    assert state._renderer is not None and state._renderer.root == state.scene.root
 
 
 def test_render_follows_the_parameters_and_the_lighting(server):
@@ -401,16 +428,74 @@ def browser():
 
 
 @pytest.fixture
-def page(browser, server):
-    context = browser.new_context(viewport={"width": 1660, "height": 900}, accept_downloads=True)
-    page = context.new_page()
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(server.url)
-    page.wait_for_function("document.body.dataset.sharp === '1'", timeout=30_000)
-    yield page
-    context.close()
-    assert not errors, errors
+def open_page(browser):
+    """open_page(server, width, height, scale=1): the page in a window of that size and
+    device pixel ratio, once its first sharp frame is shown; no page errors allowed."""
+    opened = []
+
+    def open_(srv, width=1660, height=900, scale=1):
+        context = browser.new_context(viewport={"width": width, "height": height},
+                                      device_scale_factor=scale, accept_downloads=True)
+        page = context.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        opened.append((context, errors))
+        page.goto(srv.url)
+        page.wait_for_function("document.body.dataset.sharp === '1'", timeout=60_000)
+        return page
+
+    yield open_
+    for context, errors in opened:
+        context.close()
+        assert not errors, errors
+
+
+@pytest.fixture
+def page(open_page, server):
+    return open_page(server)
+
+
+@pytest.fixture(scope="module")
+def rock_server():
+    state = ViewState(EXAMPLES / "rock.toml", start_worker=False)
+    srv, _thread = serve_in_thread(state, port=0)
+    yield srv
+    srv.shutdown()
+    srv.server_close()
+
+
+def rect(page, selector: str) -> dict:
+    return page.eval_on_selector(selector, "e => e.getBoundingClientRect().toJSON()")
+
+
+def shown_size(page, selector: str) -> list[int]:
+    """The element's inner size on the screen, in device pixels."""
+    return page.eval_on_selector(selector, "e => [e.clientWidth, e.clientHeight].map("
+                                           "v => Math.round(v * window.devicePixelRatio))")
+
+
+def natural_size(page) -> list[int]:
+    return page.eval_on_selector("#render-img", "img => [img.naturalWidth, img.naturalHeight]")
+
+
+def overflowing(page) -> list[str]:
+    """Elements that reach past the window's right edge, or scroll sideways inside."""
+    return page.evaluate("""() => {
+      const out = [];
+      const right = document.documentElement.clientWidth;
+      for (const e of document.querySelectorAll('body *')) {
+        const r = e.getBoundingClientRect();
+        if (r.width === 0 && r.height === 0) continue;       // not laid out (display: none)
+        const style = getComputedStyle(e);
+        const name = e.id ? `#${e.id}` : `${e.tagName.toLowerCase()}.${e.className}`;
+        if (r.left < -0.5 || r.right > right + 0.5) out.push(`${name} spans ${r.left}..${r.right}`);
+        if (style.overflowX !== 'visible' && style.textOverflow !== 'ellipsis'
+            && e.scrollWidth > e.clientWidth + 1) out.push(`${name} scrolls sideways`);
+      }
+      const doc = document.documentElement;
+      if (doc.scrollWidth > doc.clientWidth) out.push(`the page is ${doc.scrollWidth} px wide`);
+      return out;
+    }""")
 
 
 def pixels(png: bytes) -> np.ndarray:
@@ -424,9 +509,83 @@ def wait_for_new_sharp_frame(page, before: int):
 
 def test_the_page_loads_with_a_slider_per_parameter(page):
     assert page.locator(".param").count() == 2
-    assert page.eval_on_selector("#render-img", "img => [img.naturalWidth, img.naturalHeight]") \
-        == [640, 480]
+    assert natural_size(page) == shown_size(page, "#render-frame")
     assert page.inner_text("#status") == "ready"
+
+
+# -- the layout: fitted to the window -------------------------------------------------------------
+@pytest.mark.parametrize("width, height, scale", [(1280, 720, 1), (1920, 1080, 1), (1280, 720, 2)])
+def test_the_page_fits_the_window_with_both_panels_in_view(open_page, server, width, height,
+                                                           scale):
+    page = open_page(server, width, height, scale)
+    assert overflowing(page) == []
+    assert page.evaluate("[window.scrollX, window.scrollY]") == [0, 0]
+    for panel in (".panel:has(#render-frame)", ".panel:has(#mesh-frame)"):
+        box = rect(page, panel)  # the picture and its caption
+        assert box["left"] >= 0 and box["top"] >= 0, (panel, box)
+        assert box["right"] <= width and box["bottom"] <= height, (panel, box)
+        assert box["width"] >= 0.3 * width  # side by side, each a good part of the window
+    render_box, mesh_box = rect(page, "#render-frame"), rect(page, "#mesh-frame")
+    assert render_box["top"] == mesh_box["top"] and render_box["right"] < mesh_box["left"]
+    assert rect(page, "#controls")["right"] <= render_box["left"]
+    assert rect(page, "#mesh-bar")["right"] <= width
+    # Traced at the size it is shown, in device pixels, and the mesh canvas too.
+    shown = shown_size(page, "#render-frame")
+    assert natural_size(page) == shown
+    assert page.eval_on_selector("#mesh-canvas", "c => [c.width, c.height]") == shown
+    assert abs(shown[0] / shown[1] - 4 / 3) < 0.01
+
+
+def test_a_scene_with_many_parameters_fits_too(open_page):
+    """The CSG part: 21 sliders and long node paths, in a column that scrolls by itself."""
+    state = ViewState(EXAMPLES / "part.toml", start_worker=False)
+    srv, _thread = serve_in_thread(state, port=0)
+    try:
+        page = open_page(srv, 1280, 720)
+        assert page.locator(".param").count() == len(state.parameters) > 20
+        assert overflowing(page) == []
+        controls = rect(page, "#controls")
+        assert controls["bottom"] <= 720
+        assert page.eval_on_selector("#controls", "e => e.scrollHeight > e.clientHeight")
+        for panel in (".panel:has(#render-frame)", ".panel:has(#mesh-frame)"):
+            box = rect(page, panel)
+            assert box["right"] <= 1280 and box["bottom"] <= 720
+    finally:
+        srv.shutdown()
+        srv.server_close()
+
+
+def test_a_narrow_window_stacks_the_panels(open_page, server):
+    page = open_page(server, 700, 900)
+    assert overflowing(page) == []
+    render_box, mesh_box = rect(page, "#render-frame"), rect(page, "#mesh-frame")
+    assert mesh_box["top"] >= render_box["bottom"]  # one above the other
+    assert abs(mesh_box["left"] - render_box["left"]) < 1
+    assert render_box["right"] <= 700 and render_box["width"] > 300
+    assert natural_size(page) == shown_size(page, "#render-frame")
+
+
+def test_a_sharp_frame_is_capped_by_the_pixel_budget(open_page, server):
+    page = open_page(server, 1920, 1080, 3)  # 770 x 577 css pixels, times 3: over the budget
+    budget = json.loads(call(server, "GET", "/api/scene")[2])["limits"]["max_pixels"]
+    shown = shown_size(page, "#render-frame")
+    assert shown[0] * shown[1] > budget
+    width, height = natural_size(page)
+    assert width * height <= budget
+    assert width * height > 0.98 * budget  # as large as the budget allows
+    assert abs(width / height - shown[0] / shown[1]) < 0.01
+
+
+def test_resizing_the_window_renders_at_the_new_size(open_page, server):
+    page = open_page(server, 1280, 720)
+    first = natural_size(page)
+    frames = int(page.evaluate("document.body.dataset.frames"))
+    page.set_viewport_size({"width": 1920, "height": 1080})
+    wait_for_new_sharp_frame(page, frames)
+    page.wait_for_function("document.getElementById('render-img').naturalWidth > "
+                           f"{first[0]}", timeout=30_000)
+    assert natural_size(page) == shown_size(page, "#render-frame") != first
+    assert overflowing(page) == []
 
 
 def test_a_slider_change_produces_a_new_image(page):
@@ -454,7 +613,7 @@ def test_dragging_orbits_with_drafts_then_sharpens(page):
     page.wait_for_function("Number(document.body.dataset.drafts || 0) > 0", timeout=30_000)
     page.mouse.up()
     wait_for_new_sharp_frame(page, frames)
-    assert page.evaluate("document.body.dataset.width") == "640"
+    assert natural_size(page) == shown_size(page, "#render-frame")
     after = pixels(page.locator("#render-img").screenshot())
     assert (np.abs(after - before).sum(axis=2) > 30).mean() > 0.02  # the sponge turned
 
@@ -491,3 +650,44 @@ def test_export_downloads_a_file_that_validates(page, tmp_path):
     mesh = trimesh.load(path, force="mesh")  # merges the STL's corners
     check = check_mesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces))
     assert check.manifold and check.watertight
+
+
+def drag_slider_to_the_right(page, path: str, moves: int = 20):
+    """Press the slider's thumb with the mouse, move it to the right end in steps, and
+    return while the button is still down."""
+    slider = page.locator(f'input[type=range][aria-label="{path}"]')
+    box = slider.bounding_box()
+    low, high, value = slider.evaluate("s => [s.min, s.max, s.value].map(Number)")
+    left, right = box["x"] + 6, box["x"] + box["width"] - 6
+    x = left + (right - left) * (value - low) / (high - low)
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for i in range(1, moves + 1):
+        page.mouse.move(x + (right + 10 - x) * i / moves, y)
+        page.wait_for_timeout(30)
+
+
+def test_dragging_a_noise_slider_shows_drafts_then_the_sharp_image(open_page, rock_server):
+    page = open_page(rock_server, 1280, 720)
+    sharp_size = natural_size(page)
+    before = pixels(page.locator("#render-img").screenshot())
+    frames = int(page.evaluate("document.body.dataset.frames"))
+    drag_slider_to_the_right(page, "sdf.amplitude")
+    # While the button is held, what arrives are drafts: no sharp frame is asked for.
+    page.wait_for_function(f"Number(document.body.dataset.frames) > {frames} && "
+                           "document.body.dataset.sharp === '0'", timeout=60_000)
+    page.wait_for_timeout(400)  # longer than the page's pause before a sharp frame
+    assert page.evaluate("document.body.dataset.sharp") == "0"
+    high = page.eval_on_selector('input[aria-label="sdf.amplitude"]', "s => s.max")
+    assert page.input_value('input[aria-label="sdf.amplitude value"]') == high
+    during = int(page.evaluate("document.body.dataset.frames"))
+    page.mouse.up()
+    wait_for_new_sharp_frame(page, during)
+    log = page.evaluate("window.sdfmeshFrames")
+    drafts = [f for f in log if f["draft"]]
+    assert drafts and not log[-1]["draft"]
+    assert all(f["width"] <= sharp_size[0] for f in drafts)
+    assert natural_size(page) == sharp_size  # sharp again, at the panel's size
+    after = pixels(page.locator("#render-img").screenshot())
+    assert (np.abs(after - before).sum(axis=2) > 30).mean() > 0.02  # the rock got rougher

@@ -1,7 +1,78 @@
 // Mandelbulb distance estimate 0.5 * log(r) * r / dr, with the bailout radius 2.
 // An estimate, not a bound in the strict sense; see nodes.py for the measured
 // Lipschitz factor.  Lanes that escaped keep their values (masks, no branches).
+
+// (c + i s)^n for a whole n >= 1, by repeated squaring: cos and sin of n times
+// the angle whose cosine and sine are c and s.  (n = 8: three squarings.)
+inline void angle_times(vreal *c, vreal *s, int n) {
+    vreal bc = *c, bs = *s;
+    for (; (n & 1) == 0; n >>= 1) {  // the low zero bits: squarings only
+        vreal t = bc * bc - bs * bs;
+        bs = 2 * bc * bs;
+        bc = t;
+    }
+    vreal rc = bc, rs = bs;
+    for (n >>= 1; n > 0; n >>= 1) {
+        vreal t = bc * bc - bs * bs;
+        bs = 2 * bc * bs;
+        bc = t;
+        if (n & 1) {
+            t = rc * bc - rs * bs;
+            rs = rc * bs + rs * bc;
+            rc = t;
+        }
+    }
+    *c = rc;
+    *s = rs;
+}
+
+// x^n for a whole n >= 0.
+inline vreal whole_power(vreal x, int n) {
+    vreal r = 1;
+    for (; n > 0; n >>= 1) {
+        if (n & 1) r *= x;
+        x *= x;
+    }
+    return r;
+}
+
+// One iteration z -> z^power + c in spherical form, for a whole power: the
+// angles' cosines and sines come from the coordinates and are multiplied up
+// by angle_times(), with no acos, atan2, pow, sin or cos (several times faster
+// than the trigonometric form below, and the same function to rounding:
+// theta = acos(z / r) has sin(theta) = |(x, y)| / r >= 0, and
+// phi = atan2(y, x) has (cos, sin) = (x, y) / |(x, y)|, or (1, 0) at x = y = 0).
+inline vreal sd_mandelbulb_whole(vreal px, vreal py, vreal pz, int power, int iterations) {
+    vreal x = px, y = py, z = pz;
+    vreal dr = 1;
+    vreal r = vlength3(x, y, z);
+    for (int i = 0; i < iterations; i++) {
+        vmask active = r <= 2;
+        if (!any(active)) break;
+        vreal rs = fmax(r, (real)1e-20);
+        vreal rho = vlength2(x, y);
+        vreal inv_r = 1 / rs, inv_rho = 1 / rho;
+        vreal ct = clamp(z * inv_r, (real)-1, (real)1);
+        vreal st = fmin(rho * inv_r, (real)1);  // sqrt(1 - ct^2): rho <= r
+        vmask axis = rho > 0;
+        vreal cp = where(axis, x * inv_rho, (vreal)1), sp = where(axis, y * inv_rho, (vreal)0);
+        angle_times(&ct, &st, power);
+        angle_times(&cp, &sp, power);
+        vreal rp = whole_power(rs, power - 1);
+        vreal new_dr = rp * power * dr + 1;
+        vreal zr = rp * rs;
+        x = where(active, zr * st * cp + px, x);
+        y = where(active, zr * st * sp + py, y);
+        z = where(active, zr * ct + pz, z);
+        dr = where(active, new_dr, dr);
+        r = vlength3(x, y, z);
+    }
+    vreal rs = fmax(r, (real)1e-20);
+    return (real)0.5 * log(rs) * rs / dr;
+}
+
 inline vreal sd_mandelbulb(vreal px, vreal py, vreal pz, real power, int iterations) {
+    if (power == floor(power)) return sd_mandelbulb_whole(px, py, pz, (int)power, iterations);
     vreal x = px, y = py, z = pz;
     vreal dr = 1;
     vreal r = vlength3(x, y, z);

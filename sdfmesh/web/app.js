@@ -6,7 +6,14 @@ import { GLTFLoader } from '/vendor/three/addons/loaders/GLTFLoader.js';
 
 const $ = (id) => document.getElementById(id);
 const STILL_AFTER_MS = 150;      // no input for this long: the view is still, send a sharp frame
-const DRAFT_TARGET_MS = 60;      // drafts aim at about 15 frames per second
+const DRAFT_TARGET_MS = 60;      // drafts aim at about 15 frames per second (the goal: >= 10)
+const MIN_DRAFT_WIDTH = 48;      // drafts are multiples of 16 pixels wide (see view.py)
+const MIN_DRAFT_PIXELS = 48 * 36;
+// A draft is traced without shadows, reflections or ambient occlusion, with rays stopping
+// within a pixel of the surface (view.py: "draft"), at the size that keeps it near
+// DRAFT_TARGET_MS; the sharp frame after the input stops has the full lighting.
+const DRAFT_LIGHTING = { shadows: 'none', reflections: 0, ao: false };
+const FRAME_LOG = 600;           // window.sdfmeshFrames keeps the last frames (benchmarks, tests)
 
 const state = {
   info: null,                    // /api/scene
@@ -98,8 +105,49 @@ function clearError() {
 }
 
 // -- the sphere-traced panel: low resolution while moving, sharp when still -------------------
-const live = { inFlight: false, dirty: false, lastInput: 0, dragging: false, draftScale: 2,
-  sharpTimer: null, frames: 0, url: null };
+// `dragging`: a pointer holds a picture (orbit) or a slider; the frames stay drafts until it lets go.
+const live = { inFlight: false, dirty: false, lastInput: 0, dragging: false, draftPixels: null,
+  sharpTimer: null, frames: 0, url: null, shownSharp: null };
+window.sdfmeshFrames = [];       // {at, draft, width, height, ms, renderMs}: performance.now() ms
+
+// The sharp frame: the picture's displayed size in device pixels, within the server's budget
+// (max_pixels, max_side), keeping the panel's shape.
+function sharpSize() {
+  const frame = $('render-frame');
+  const dpr = window.devicePixelRatio || 1;
+  const cssWidth = frame.clientWidth || state.info.view.width;
+  const cssHeight = frame.clientHeight || state.info.view.height;
+  let width = Math.max(16, Math.round(cssWidth * dpr));
+  let height = Math.max(12, Math.round(cssHeight * dpr));
+  const { max_pixels: maxPixels, max_side: maxSide } = state.info.limits;
+  const shrink = Math.min(1, Math.sqrt(maxPixels / (width * height)), maxSide / Math.max(width, height));
+  if (shrink < 1) {
+    width = Math.max(16, Math.floor(width * shrink));
+    height = Math.max(12, Math.floor(height * shrink));
+  }
+  return { width, height };
+}
+
+// A draft: the sharp frame's shape with about live.draftPixels pixels.
+function draftSize(sharp) {
+  const all = sharp.width * sharp.height;
+  const pixels = Math.min(all, live.draftPixels ?? all / 4);
+  const s = Math.sqrt(pixels / all);
+  const width = Math.min(sharp.width, Math.max(MIN_DRAFT_WIDTH, 16 * Math.round(sharp.width * s / 16)));
+  return { width, height: Math.max(8, Math.round(width * sharp.height / sharp.width)) };
+}
+
+// Tracing time grows with the pixels: aim the next draft's size at the target, by at most a
+// factor 2 down or 1.6 up a frame, so one odd frame does not swing the size.
+function updateDraftSize(size, draft, ms, sharp) {
+  const pixels = size.width * size.height;
+  const all = sharp.width * sharp.height;
+  const fit = pixels * DRAFT_TARGET_MS / Math.max(ms, 1);
+  let next;
+  if (draft) next = pixels * Math.min(1.6, Math.max(0.5, fit / pixels));
+  else next = Math.min(live.draftPixels ?? all, fit);  // a sharp frame costs more: an upper guess
+  live.draftPixels = Math.max(MIN_DRAFT_PIXELS, Math.min(all, next));
+}
 
 function isMoving() {
   return live.dragging || state.time.playing || performance.now() - live.lastInput < STILL_AFTER_MS;
@@ -117,14 +165,25 @@ async function pump() {
   live.dirty = false;
   live.inFlight = true;
   const draft = isMoving();
-  const { width, height } = state.info.view;
-  const scale = draft ? live.draftScale : 1;
-  const size = { width: Math.max(16, Math.round(width / scale)), height: Math.max(12, Math.round(height / scale)) };
+  const sharp = sharpSize();
+  const size = draft ? draftSize(sharp) : sharp;
+  const lighting = draft ? DRAFT_LIGHTING : state.lighting;
+  const request = { params: state.params, camera: cameraOf(state.orbit), ...size, ...lighting,
+    time: state.time.on ? state.time.value : null, draft };
+  const key = JSON.stringify(request);
+  if (!draft) {
+    clearTimeout(live.sharpTimer);
+    if (key === live.shownSharp) { live.inFlight = false; return; }  // it is on the screen
+  }
   const started = performance.now();
   try {
-    const res = await post('/api/render', { params: state.params, camera: cameraOf(state.orbit),
-      ...size, ...state.lighting, time: state.time.on ? state.time.value : null });
-    showFrame(await res.blob(), size, draft, performance.now() - started);
+    const res = await post('/api/render', request);
+    const blob = await res.blob();
+    await showFrame(blob, size, draft, Number(res.headers.get('X-Render-Ms')));
+    const ms = performance.now() - started;
+    updateDraftSize(size, draft, ms, sharp);
+    logFrame(size, draft, ms, Number(res.headers.get('X-Render-Ms')));
+    live.shownSharp = draft ? null : key;
     clearError();
   } catch (error) {
     showError(error);
@@ -135,21 +194,27 @@ async function pump() {
   }
 }
 
-function showFrame(blob, size, draft, ms) {
+// The frame counts as shown once the picture is decoded (the next request waits for that).
+async function showFrame(blob, size, draft, renderMs) {
   const img = $('render-img');
-  if (live.url) URL.revokeObjectURL(live.url);
+  const old = live.url;
   live.url = URL.createObjectURL(blob);
   img.src = live.url;
+  try { await img.decode(); } catch (e) { /* a newer frame replaced it */ }
+  if (old) URL.revokeObjectURL(old);
   live.frames += 1;
   document.body.dataset.frames = String(live.frames);
   document.body.dataset.sharp = draft ? '0' : '1';
   document.body.dataset.width = String(size.width);
+  document.body.dataset.height = String(size.height);
   if (draft) document.body.dataset.drafts = String(Number(document.body.dataset.drafts || 0) + 1);
-  if (draft) {  // keep drafts near the target rate whatever the scene costs
-    if (ms > 1.5 * DRAFT_TARGET_MS) live.draftScale = Math.min(8, live.draftScale * 1.4);
-    else if (ms < 0.5 * DRAFT_TARGET_MS) live.draftScale = Math.max(2, live.draftScale / 1.2);
-  }
-  $('render-info').textContent = `${size.width}×${size.height}${draft ? ' (moving)' : ''} · ${Math.round(ms)} ms`;
+  $('render-info').textContent = `${size.width}×${size.height}${draft ? ' draft' : ''} · ${Math.round(renderMs)} ms`;
+}
+
+function logFrame(size, draft, ms, renderMs) {
+  const log = window.sdfmeshFrames;
+  log.push({ at: performance.now(), draft, width: size.width, height: size.height, ms, renderMs });
+  if (log.length > FRAME_LOG) log.splice(0, log.length - FRAME_LOG);
 }
 
 function scheduleSharp() {
@@ -166,15 +231,13 @@ const gl = { renderer: null, scene: null, camera: null, mesh: null, material: nu
 function linear(rgb) { return new THREE.Color().setRGB(rgb[0], rgb[1], rgb[2], THREE.LinearSRGBColorSpace); }
 
 function setUpMeshPanel() {
-  const { width, height } = state.info.view;
   const look = state.info.look;
   const canvas = $('mesh-canvas');
   gl.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-  gl.renderer.setPixelRatio(1);
-  gl.renderer.setSize(width, height, false);
   gl.scene = new THREE.Scene();
   gl.scene.background = linear(look.background);
-  gl.camera = new THREE.PerspectiveCamera(state.orbit.fov, width / height, 0.01, 1000);
+  gl.camera = new THREE.PerspectiveCamera(state.orbit.fov, 4 / 3, 0.01, 1000);
+  sizeMeshPanel();
   // three.js divides diffuse light by pi (physical units); the tracer does not, so scale by pi.
   gl.scene.add(new THREE.AmbientLight(0xffffff, Math.PI * look.ambient));
   for (const light of look.lights) {
@@ -192,6 +255,21 @@ function setUpMeshPanel() {
   }
   gl.material = new THREE.MeshPhongMaterial({ color: linear(baseColor()),
     specular: linear([look.specular, look.specular, look.specular]), shininess: look.shininess });
+  drawMesh();
+}
+
+// The canvas at its displayed size times devicePixelRatio (within the same pixel budget).
+function sizeMeshPanel() {
+  if (!gl.renderer) return;
+  const frame = $('mesh-frame');
+  const cssWidth = frame.clientWidth || state.info.view.width;
+  const cssHeight = frame.clientHeight || state.info.view.height;
+  const { max_pixels: maxPixels } = state.info.limits;
+  const dpr = Math.min(window.devicePixelRatio || 1, Math.sqrt(maxPixels / (cssWidth * cssHeight)));
+  gl.renderer.setPixelRatio(dpr);
+  gl.renderer.setSize(cssWidth, cssHeight, false);
+  gl.camera.aspect = cssWidth / cssHeight;
+  gl.camera.updateProjectionMatrix();
   drawMesh();
 }
 
@@ -346,6 +424,7 @@ function parameterRow(p) {
     invalidate(moving);
   };
   slider.addEventListener('input', () => { field.value = slider.value; set(slider.value, true); });
+  holdWhileDragged(slider);
   field.addEventListener('change', () => { slider.value = field.value; set(field.value, false); });
   row.append(label, slider, field);
   return row;
@@ -375,6 +454,7 @@ function buildTimeControls() {
   const show = () => { $('time-value').textContent = state.time.value.toFixed(2); drawMesh(); };
   show();
   $('time-on').addEventListener('change', () => { state.time.on = $('time-on').checked; show(); invalidate(false); });
+  holdWhileDragged($('time'));
   $('time').addEventListener('input', () => {
     state.time.value = Number($('time').value);
     state.time.on = $('time-on').checked = true;
@@ -403,6 +483,22 @@ function buildTimeControls() {
   }
 }
 
+// While a pointer holds a slider its frames are drafts; letting go asks for the sharp frame.
+function holdWhileDragged(slider) {
+  slider.addEventListener('pointerdown', () => {
+    live.dragging = true;
+    const release = () => {
+      window.removeEventListener('pointerup', release, true);
+      window.removeEventListener('pointercancel', release, true);
+      live.dragging = false;
+      live.lastInput = 0;
+      invalidate(false);
+    };
+    window.addEventListener('pointerup', release, true);
+    window.addEventListener('pointercancel', release, true);
+  });
+}
+
 function attachOrbit(element) {
   let from = null;
   element.addEventListener('pointerdown', (e) => {
@@ -419,7 +515,13 @@ function attachOrbit(element) {
     o.pitch = Math.max(-1.5, Math.min(1.5, o.pitch + dy * 0.008));
     cameraMoved(true);
   });
-  const end = () => { if (from) { from = null; live.dragging = false; cameraMoved(true); } };
+  const end = () => {
+    if (!from) return;
+    from = null;
+    live.dragging = false;
+    live.lastInput = 0;
+    cameraMoved(false);
+  };
   element.addEventListener('pointerup', end);
   element.addEventListener('pointercancel', end);
   element.addEventListener('wheel', (e) => {
@@ -444,11 +546,6 @@ async function start() {
   state.orbit = orbitFrom(info.camera);
   $('scene-name').textContent = info.source;
   document.title = `sdfmesh view · ${info.name}`;
-  const { width, height } = info.view;
-  for (const id of ['render-frame', 'mesh-frame']) {
-    $(id).style.width = `${width}px`;
-    $(id).style.height = `${height}px`;
-  }
   buildParameterControls(info.parameters);
   buildLightingControls();
   buildTimeControls();
@@ -462,9 +559,26 @@ async function start() {
   attachOrbit($('render-frame'));
   attachOrbit($('mesh-frame'));
   setUpMeshPanel();
+  watchSize();
   setStatus('ready');
   document.body.dataset.ready = '1';
   invalidate(false);
+}
+
+// A new window size (or zoom, which changes devicePixelRatio): drafts while it changes, then
+// a sharp frame at the new size.
+function watchSize() {
+  let known = null;
+  const check = () => {
+    const sharp = sharpSize();
+    const key = `${sharp.width}x${sharp.height}`;
+    if (known !== null && key !== known) invalidate(true);
+    known = key;
+    sizeMeshPanel();
+  };
+  new ResizeObserver(check).observe($('render-frame'));
+  window.addEventListener('resize', check);
+  check();
 }
 
 start().catch((error) => setStatus(error.message, 'error'));
