@@ -12,6 +12,8 @@ Methods (every sdfmesh method includes writing a GLB, as `sdfmesh mesh -o x.glb`
                    threads, the marching-cubes certificate and manifold3d's merge()
   sdfmesh+own      the same, the certificate alone (no manifold3d)
   sdfmesh+project  the default, then vertices projected onto the surface
+  sdfmesh+sharp    the default with --sharp: edges and corners from Hermite data
+  sdfmesh+sharp+tol  --sharp --tolerance 0.25vox: then simplified within a quarter voxel
   dense            every brick sampled, no pruning (the same triangles)
   skimage+strict   the previous pipeline's parts: scikit-image's marching cubes, the
                    general sort-based check and manifold3d's full Manifold()
@@ -37,17 +39,20 @@ SCENES = {  # label, example file, overrides
     "sierpinski4": ("Sierpinski level 4", "sierpinski.toml", ["sdf.level=4"]),
     "rock": ("fBM rock (warp)", "rock.toml", []),
     "mandelbulb": ("Mandelbulb p=8", "mandelbulb.toml", []),
+    "part": ("CSG part", "part.toml", []),
 }
-METHODS = ("sdfmesh", "sdfmesh+own", "sdfmesh+project", "dense", "skimage+strict", "numpy+skimage",
-           "fogleman-sdf")
+METHODS = ("sdfmesh", "sdfmesh+own", "sdfmesh+project", "sdfmesh+sharp", "sdfmesh+sharp+tol",
+           "dense", "skimage+strict", "numpy+skimage", "fogleman-sdf")
 OPTIONS = {  # mesh_scene's options for each sdfmesh method
     "sdfmesh": {},
     "sdfmesh+own": {"check": "own"},
     "sdfmesh+project": {"project": True},
+    "sdfmesh+sharp": {"sharp": True},
+    "sdfmesh+sharp+tol": {"sharp": True, "tolerance": "0.25vox"},
     "dense": {"method": "dense"},
     "skimage+strict": {"mesher": "skimage", "check": "strict"},
 }
-STAGES = ("sample", "mesh", "certify", "weld", "validate", "export")
+STAGES = ("sample", "mesh", "sharp", "certify", "weld", "simplify", "validate", "export")
 BASELINES = ("numpy+skimage", "fogleman-sdf")  # driven by the slow NumPy reference
 RESOLUTIONS = (64, 128, 256)
 QUICK_RESOLUTIONS = (48, 96)
@@ -274,26 +279,30 @@ def plot(records: list[dict], path: Path) -> Path:
 
     good = [r for r in records if "error" not in r]
     scenes = sorted({r["scene"] for r in good}, key=list(SCENES).index)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    markers = dict(zip(METHODS, "os^xdv*"))
-    colours = dict(zip(SCENES, ("C0", "C1", "C2", "C3", "C4")))
-    for ax, (metric, label) in zip(axes, (("hausdorff_voxels", "Hausdorff error (voxels)"),
-                                          ("volume_error", "|volume error|"))):
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.8))
+    markers = dict(zip(METHODS, "os^PXxdv*"))
+    colours = dict(zip(SCENES, ("C0", "C1", "C2", "C3", "C4", "C5")))
+    panels = (("time", "hausdorff_voxels", "wall time (s), resolution grows along each line",
+               "Hausdorff error (voxels)"),
+              ("time", "volume_error", "wall time (s)", "|volume error|"),
+              ("triangles", "hausdorff_voxels", "triangles (mesh size)", "Hausdorff error (voxels)"))
+    for ax, (x_key, metric, x_label, label) in zip(axes, panels):
         for key in scenes:
             for method in METHODS:
-                pts = sorted((r["time"], abs(r[metric])) for r in good if r["scene"] == key
-                             and r["method"] == method and r.get(metric) is not None)
+                pts = sorted((r[x_key], max(abs(r[metric]), 1e-6)) for r in good
+                             if r["scene"] == key and r["method"] == method
+                             and r.get(metric) is not None)
                 if pts:
                     ax.plot(*zip(*pts), marker=markers[method], color=colours[key],
                             linestyle="-" if method not in BASELINES else ":",
                             label=f"{SCENES[key][0]}, {method}")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("wall time (s), resolution grows along each line")
+        ax.set_xlabel(x_label)
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=6, ncol=2)
-    fig.suptitle("sdfmesh: time against error")
+    fig.suptitle("sdfmesh: time against error, and size against error")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

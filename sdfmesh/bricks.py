@@ -28,6 +28,7 @@ from .sampling import LANES, TIE_SHIFT, Evaluator, Grid, raise_first_non_finite
 
 BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
 SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
+SURFACE_SAMPLE = 2048  # vertices kept per simplified brick, to measure the result against
 NEAR_SAMPLES = 2048  # samples near the surface kept per brick (at most), for the float32 check
 
 
@@ -41,6 +42,7 @@ class BrickPlan:
     lipschitz: float = 1.0
     tie: float = 0.0
     sharp: bool = False  # give edges and corners back (sdfmesh/sharp.py)
+    tolerance: float = 0.0  # > 0: each brick simplified within this distance (sdfmesh/simplify.py)
 
     def __post_init__(self):
         if self.sub % LANES or self.sub < LANES:
@@ -106,6 +108,9 @@ class BrickMesh:
     # which takes the place of marching cubes' once that is certified (origin: the
     # marching-cubes triangle each comes from, for its part)
     sharp_stats: dict = field(default_factory=dict)
+    face_error: np.ndarray | None = None  # (F,) after simplification: each face's distance bound
+    surface_sample: np.ndarray | None = None  # a few vertices from before it, to measure against
+    triangles_meshed: int = 0  # triangles before simplification
 
 
 def global_keys(node: np.ndarray, axis: np.ndarray, shape) -> np.ndarray:
@@ -280,9 +285,39 @@ def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
         piece.local_keys = None
     if piece.sharpened is not None:
         _take_sharp(piece)  # and its seam half-edges, split where face points are
-    piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
     piece.timings["certify"] = time.perf_counter() - clock
+    if plan.tolerance > 0:
+        clock = time.perf_counter()
+        _simplify(piece, plan.tolerance)
+        piece.timings["simplify"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
+    piece.timings["certify"] += time.perf_counter() - clock
     return piece
+
+
+def _simplify(piece: BrickMesh, tolerance: float):
+    """The brick simplified with its seam locked, so that it still welds to its
+    neighbours vertex for vertex; its certificate follows (the simplifier keeps the
+    topology: the same parts, and V - F/2 is recounted)."""
+    from .simplify import simplify
+
+    pick = np.random.default_rng(piece.index).choice(len(piece.verts), SURFACE_SAMPLE)
+    piece.surface_sample = piece.verts[pick]
+    piece.triangles_meshed = len(piece.faces)
+    out = simplify(piece.verts, piece.faces, tolerance, locked=piece.on_seam)
+    source = out.source_vertex
+    top = piece.topology
+    if top is not None:
+        if top.triangle_part is not None:
+            vertex_part = np.zeros(len(piece.verts), np.int32)
+            vertex_part[piece.faces.ravel()] = np.repeat(top.triangle_part, 3)
+            top.triangle_part = vertex_part[source[out.faces[:, 0]]]
+        top.vertices, top.triangles = len(source), len(out.faces)
+    piece.verts = np.ascontiguousarray(out.vertices, dtype=np.float32)
+    piece.keys, piece.on_seam = piece.keys[source], piece.on_seam[source]
+    piece.faces = np.ascontiguousarray(out.faces, dtype=np.int32)
+    piece.face_error = out.face_error
 
 
 def _scene_units(grid, start, local) -> np.ndarray:

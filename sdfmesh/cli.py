@@ -52,6 +52,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--sharp", action="store_true",
                    help="give the solid's edges and corners back (Hermite data: the SDF's "
                         "gradients at the crossings) instead of marching cubes' chamfers")
+    m.add_argument("--tolerance", metavar="T|Nvox",
+                   help="simplify the mesh within this distance (scene units, or e.g. 0.25vox "
+                        "in voxels), keeping its topology: flat faces become few triangles")
     m.add_argument("--project", action="store_true",
                    help="move vertices onto the surface along the gradient (smooth shapes)")
     m.add_argument("--remove-specks", action="store_true",
@@ -132,6 +135,7 @@ def cmd_mesh(args) -> int:
                             remove_specks=args.remove_specks, method=args.method,
                             project=args.project, mesher=args.mesher, threads=args.threads,
                             check=args.check, client=client, sharp=args.sharp,
+                            tolerance=args.tolerance,
                             stream_to=out if client is not None else None)
     finally:
         if client is not None and args.dask.startswith("local:"):

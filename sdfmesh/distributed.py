@@ -45,6 +45,7 @@ class BrickJob:
     lipschitz: float
     tie: float
     sharp: bool = False
+    tolerance: float = 0.0
     keep_parts: bool = True  # each triangle's part, for the parts' volumes (not when streaming)
 
     @property
@@ -57,7 +58,7 @@ class BrickJob:
 
         grid = Grid(origin=np.array(self.origin), h=self.h, shape=tuple(self.shape))
         return BrickPlan(grid, cells=self.cells, sub=self.sub, lipschitz=self.lipschitz,
-                         tie=self.tie, sharp=self.sharp)
+                         tie=self.tie, sharp=self.sharp, tolerance=self.tolerance)
 
 
 def job_for(root, plan, precision: str, mesher: str, keep_parts: bool = True) -> BrickJob:
@@ -66,7 +67,7 @@ def job_for(root, plan, precision: str, mesher: str, keep_parts: bool = True) ->
                     origin=tuple(float(v) for v in g.origin), h=float(g.h),
                     shape=tuple(int(s) for s in g.shape), cells=plan.cells, sub=plan.sub,
                     lipschitz=float(plan.lipschitz), tie=float(plan.tie), sharp=plan.sharp,
-                    keep_parts=keep_parts)
+                    tolerance=float(plan.tolerance), keep_parts=keep_parts)
 
 
 _WORKER_CACHE: dict[str, object] = {}  # in each worker process: job key -> BrickMesher

@@ -143,7 +143,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
                threads: int | None = None, check: str | None = None,
                brick: int = bricks.BRICK, client=None, stream_to=None,
-               sharp: bool = False) -> MeshResult:
+               sharp: bool = False, tolerance: float | str | None = None) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     The grid is meshed in bricks of `brick` cells, streamed (only one brick of
@@ -166,6 +166,9 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     makes the file the target once the certificate has passed; manifold3d, which
     needs the whole mesh, does not run).  sharp: give the solid's edges and corners
     back from the SDF's gradients (sdfmesh/sharp.py); Flying Edges only.
+    tolerance: simplify the mesh within this distance (scene units, or "0.25vox" in
+    voxels; sdfmesh/simplify.py): each brick with its seams kept, then the whole mesh;
+    the topology is kept, and the report gives the distance measured afterwards.
     """
     scene = _as_scene(scene)
     watch = _Stopwatch()
@@ -189,6 +192,10 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     root, thickness = _thickened(scene.root, thicken, float(np.max(hi - lo)), resolution)
     lo, hi = lo - thickness, hi + thickness
     grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
+    tolerance = parse_tolerance(tolerance, grid.h)
+    if tolerance and (project or remove_specks):
+        raise UsageError("--tolerance: simplify after --project or --remove-specks is not "
+                         "supported; use one or the other")
     itemsize = 8 if precision == "double" else 4
     budget = max_memory or meshing.default_memory_budget()
     brick = min(brick, max(grid.shape) - 1)
@@ -208,7 +215,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     meshers.set_threads(threads)
     lipschitz = np.inf if method == "dense" else root.lipschitz()
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
-                             tie=meshing.TIE_FRACTION * grid.h, sharp=sharp)
+                             tie=meshing.TIE_FRACTION * grid.h, sharp=sharp,
+                             tolerance=tolerance or 0.0)
     progress.stage("meshing")
     sink = None
     try:
@@ -246,13 +254,22 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     with watch.stage("clean"):
         verts, faces, topology, specks_removed, flipped = _clean(
             streamed, evaluator, grid, speck_volume, remove_specks, project, warnings)
+    simplified = None
+    if tolerance and sink is None:
+        progress.stage("simplifying")
+        with watch.stage("simplify_whole"):
+            verts, faces, simplified = _simplify_whole(verts, faces, streamed, tolerance)
+        topology = None  # the certificate speaks of other triangles: the general check runs
     progress.stage("checking")
     with watch.stage("validate"):
-        changed = project or specks_removed  # the bricks' own measures no longer hold
+        changed = project or specks_removed or simplified  # the bricks' measures no longer hold
         geometry = (worker.certifier.geometry(verts, faces, plan_.centre) if changed
                     else streamed.geometry)
         mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
                                                 check, memory)
+        if simplified is not None:
+            _check_kept_topology(mesh_check, simplified)
+            simplified.update(_distances_after(root, evaluator, verts, faces, simplified, grid.h))
         max_value = (float(np.abs(evaluator.points(verts)).max()) if changed and len(verts)
                      else streamed.max_value)
         vertex_error = max_value / root.lipschitz() / grid.h
@@ -274,6 +291,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "check_level": check,
         "projected": project,
         "sharp": streamed.sharp if sharp else None,
+        "tolerance": tolerance,
+        "simplified": simplified,
         "flipped_by_projection": flipped,
         "bricks": {"total": streamed.bricks, "sampled": streamed.bricks_sampled,
                    "meshed": streamed.bricks_meshed, "cells": brick, "sub_cells": plan_.sub},
@@ -305,6 +324,80 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         mesh_check.checks.append("manifold3d skipped: the streamed mesh is never held whole")
         report["checks"] = mesh_check.checks
     return MeshResult(verts, faces, mesh_check, grid, report, pending=finish, sink=sink)
+
+
+def parse_tolerance(value, voxel: float) -> float | None:
+    """A distance in scene units (a number, or text such as "0.002"), or in voxels
+    ("0.25vox")."""
+    import math
+
+    if value is None:
+        return None
+    text = str(value).strip()
+    scale = 1.0
+    if text.endswith("vox"):
+        text, scale = text[:-3].strip(), voxel
+    try:
+        number = float(text)
+    except ValueError:
+        raise UsageError(f"--tolerance: expected a distance such as 0.002 or 0.25vox, got "
+                         f"{value!r}") from None
+    if not math.isfinite(number) or number <= 0:
+        raise UsageError(f"--tolerance: must be a finite distance > 0, got {value!r}")
+    return number * scale
+
+
+def _simplify_whole(verts, faces, streamed, tolerance):
+    """The last pass over the welded mesh (the bricks kept their seams; now the seams
+    simplify too), within the same tolerance: every face carries its bound."""
+    from .simplify import simplify
+
+    out = simplify(verts, faces, tolerance, face_error=streamed.face_error)
+    top = streamed.topology
+    info = {"triangles_before": int(streamed.triangles_meshed), "triangles_bricks": int(len(faces)),
+            "triangles_after": int(len(out.faces)), "error_bound": out.info["error_bound"],
+            "genus_before": None if top is None else top.genus,
+            "components_before": None if top is None else top.components,
+            "marching_vertices": streamed.surface_sample}
+    return (np.ascontiguousarray(out.vertices, dtype=np.float32),
+            np.ascontiguousarray(out.faces, dtype=np.int32), info)
+
+
+def _check_kept_topology(check, simplified):
+    """The simplified mesh, counted afresh, must have the certified mesh's genus and parts."""
+    for name, before, after in (("genus", simplified["genus_before"], check.genus),
+                                ("parts", simplified["components_before"], check.components)):
+        if before is not None and before != after:
+            check.problems.append(f"simplification changed the {name} from {before} to {after}")
+
+
+def _distances_after(root, evaluator, verts, faces, simplified, voxel) -> dict:
+    """Measured after simplifying: the mesh's distance to the SDF's surface (at its
+    vertices and dense face samples; exact where exact.py knows the shape, else |f| / L),
+    and the meshed surface's (its vertices before simplifying) to the simplified mesh."""
+    from .exact import exact_distance
+    from .geometry import sample_faces
+
+    before = simplified.pop("marching_vertices")
+    points = np.vstack([verts, sample_faces(verts, faces, 50_000, seed=0)]).astype(np.float64)
+    exact = exact_distance(root)
+    to_sdf = (np.abs(exact(points)) if exact
+              else np.abs(evaluator.points(points)) / root.lipschitz())
+    back = _implicit_distance(before.astype(np.float64), verts, faces)
+    return {"mesh_to_sdf_voxels": float(np.nanmax(to_sdf)) / voxel,
+            "meshed_surface_to_mesh_voxels": float(back.max()) / voxel,
+            "hausdorff_to_sdf_voxels": max(float(np.nanmax(to_sdf)), float(back.max())) / voxel,
+            "error_bound_voxels": simplified["error_bound"] / voxel}
+
+
+def _implicit_distance(points, verts, faces) -> np.ndarray:
+    """Exact distance from points to a triangle mesh (VTK's cell locator)."""
+    import pyvista as pv
+
+    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
+    mesh = pv.PolyData(np.asarray(verts, np.float64), cells)
+    cloud = pv.PolyData(points).compute_implicit_distance(mesh)
+    return np.abs(np.asarray(cloud["implicit_distance"]))
 
 
 def _bounds(verts, sink):

@@ -89,6 +89,9 @@ class StreamedMesh:
     timings: dict[str, float] = field(default_factory=dict)
     evaluated_elsewhere: int = 0  # SDF evaluations made by other processes (cluster workers)
     sharp: dict[str, int] = field(default_factory=dict)  # sharp features' counts, when asked for
+    face_error: np.ndarray | None = None  # (F,) distance bounds of simplified bricks' faces
+    surface_sample: np.ndarray | None = None  # vertices of the bricks before simplifying
+    triangles_meshed: int = 0  # triangles before the bricks were simplified
 
 
 class Assembler:
@@ -111,6 +114,9 @@ class Assembler:
         self.volume = self.area = self.max_value = 0.0
         self.evaluated_elsewhere = 0
         self.sharp: dict[str, int] = {}  # feature cells, face points, ... summed over bricks
+        self.face_errors: list[np.ndarray] = []  # simplified bricks' distance bounds, in order
+        self.surface_samples: list[np.ndarray] = []  # and some of their vertices from before
+        self.triangles_meshed = 0  # before simplification
 
     def add(self, piece: BrickMesh | None, elsewhere: bool = False):
         if piece is None:  # not sampled: it could hold no surface
@@ -149,6 +155,10 @@ class Assembler:
             self.sink.add(new_verts, faces, piece.verts, piece.faces)
         self.vertices += len(new_verts)
         self.triangles += len(faces)
+        if piece.face_error is not None:
+            self.face_errors.append(piece.face_error)
+            self.surface_samples.append(piece.surface_sample)
+            self.triangles_meshed += piece.triangles_meshed
 
     def finish(self) -> StreamedMesh:
         if not self.triangles:
@@ -165,7 +175,10 @@ class Assembler:
             near_values=np.concatenate(self.near_v) if self.near_v else np.zeros(0),
             near_index=np.concatenate(self.near_i) if self.near_i else np.zeros((0, 3), int),
             geometry=(self.volume, self.area, self.zero_area), max_value=self.max_value,
-            timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere, sharp=self.sharp)
+            timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere, sharp=self.sharp,
+            face_error=np.concatenate(self.face_errors) if self.face_errors else None,
+            surface_sample=(np.concatenate(self.surface_samples) if self.surface_samples
+                            else None), triangles_meshed=self.triangles_meshed)
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
