@@ -671,6 +671,7 @@ def drag_slider_to_the_right(page, path: str, moves: int = 20):
 def test_dragging_a_noise_slider_shows_drafts_then_the_sharp_image(open_page, rock_server):
     page = open_page(rock_server, 1280, 720)
     sharp_size = natural_size(page)
+    start = page.input_value('input[aria-label="sdf.amplitude value"]')
     before = pixels(page.locator("#render-img").screenshot())
     frames = int(page.evaluate("document.body.dataset.frames"))
     drag_slider_to_the_right(page, "sdf.amplitude")
@@ -679,8 +680,11 @@ def test_dragging_a_noise_slider_shows_drafts_then_the_sharp_image(open_page, ro
                            "document.body.dataset.sharp === '0'", timeout=60_000)
     page.wait_for_timeout(400)  # longer than the page's pause before a sharp frame
     assert page.evaluate("document.body.dataset.sharp") == "0"
-    high = page.eval_on_selector('input[aria-label="sdf.amplitude"]', "s => s.max")
-    assert page.input_value('input[aria-label="sdf.amplitude value"]') == high
+    slider = page.eval_on_selector('input[aria-label="sdf.amplitude"]',
+                                   "s => [s.value, s.max].map(Number)")
+    assert slider[0] > 0.9 * slider[1]  # at the right end (as near as its step allows)
+    field = page.input_value('input[aria-label="sdf.amplitude value"]')
+    assert float(field) == slider[0] and field != start
     during = int(page.evaluate("document.body.dataset.frames"))
     page.mouse.up()
     wait_for_new_sharp_frame(page, during)
