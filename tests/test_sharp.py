@@ -223,3 +223,28 @@ def test_sharp_needs_flying_edges(tmp_path):
     code = main(["mesh", "examples/menger.toml", "-o", str(out), "--sharp", "--mesher", "skimage",
                  "--resolution", "16", "-q"])
     assert code == 2 and not out.exists()
+
+
+def test_a_seam_whose_two_sides_disagree_is_caught(monkeypatch, tmp_path):
+    """Every other brick forgets its face points (planted): its seam half-edges no longer
+    match the neighbour's split ones, and the certificate alone (--check own) refuses."""
+    from sdfmesh.errors import ValidationError
+
+    real = sharp._face_points
+    calls = []
+
+    def forgetful(edges, *args):
+        calls.append(1)
+        if len(calls) % 2:
+            return real(edges, *args)
+        h = len(edges.a)
+        return sharp._FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
+                                 np.zeros(0, bool), np.zeros(0, np.int64))
+
+    monkeypatch.setattr(sharp, "_face_points", forgetful)
+    result = mesh_scene(n.Menger(level=2), resolution=40, sharp=True, brick=16, check="own")
+    assert not result.check.manifold
+    assert any("boundary" in p or "hole" in p for p in result.check.problems)
+    with pytest.raises(ValidationError):
+        result.write(tmp_path / "x.stl")
+    assert not (tmp_path / "x.stl").exists()
