@@ -134,7 +134,7 @@ __kernel void sample_brick(__global real *out, __global const real *P,
 // The gradient: Quilez's four-point tetrahedral difference, `step` apart.
 // `steps`: regula falsi iterations (more where the root may sit on a kink).
 __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global real *gy_out,
-                           __global real *gz_out, __global const real *P,
+                           __global real *gz_out, __global real *kink_out, __global const real *P,
                            __global const real *x0, __global const real *y0,
                            __global const real *z0, __global const real *dx,
                            __global const real *dy, __global const real *dz,
@@ -179,6 +179,12 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
     vstore_real(gx / norm, g, gx_out);
     vstore_real(gy / norm, g, gy_out);
     vstore_real(gz / norm, g, gz_out);
+    // The four samples of a regular tetrahedron about a point sum to four times its value
+    // where f is linear there (zero, on the surface); a kink inside the stencil (an edge of
+    // the solid within `step`) leaves a sum of the order of the samples: that gradient
+    // mixes two faces' and is no face's normal.
+    vreal spread = fabs(f0) + fabs(f1) + fabs(f2) + fabs(f3);
+    vstore_real(fabs(f0 + f1 + f2 + f3) / where(spread > 0, spread, (vreal)1), g, kink_out);
 }
 
 // For sharp features (sdfmesh/sharp.py), one work-item per triangle of a brick: the

@@ -24,7 +24,8 @@ import numpy as np
 
 from . import certify, meshers, sharp
 from .errors import NothingToMesh
-from .sampling import LANES, TIE_SHIFT, Evaluator, Grid, raise_first_non_finite
+from .grid import TIE_SHIFT, Grid
+from .sampling import LANES, Evaluator, raise_first_non_finite
 
 BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
 SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
@@ -336,7 +337,7 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     fa = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
     ends[rows, axis] += 1
     fb = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
-    t, normals = worker.hermite.edges(node + start, axis, fa, fb, plan.grid)
+    t, normals, kink = worker.hermite.edges(node + start, axis, fa, fb, plan.grid)
     grid = plan.grid
 
     def surface(inner, point, far, plane):  # brick voxel coordinates in and out
@@ -350,7 +351,7 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     local[rows, axis] += t
     triangles = worker.hermite.triangles(faces, local, normals, cells)
     mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface,
-                         triangles=triangles)
+                         triangles=triangles, kink=kink)
     problems = sharp.check_fans(mesh, len(node), cells)
     if problems:  # the construction's premises: a bug, never the user's input
         raise RuntimeError("sharp features broke their own rules: " + "; ".join(problems))

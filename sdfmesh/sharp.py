@@ -50,6 +50,7 @@ EIGEN_FLOOR = 0.02  # quadric eigenvalues below this fraction of the largest are
 GRADIENT_STEP = 0.005  # the gradient's difference step, in voxels
 EDGE_STEPS = 10  # regula falsi steps for a grid edge's crossing
 CORNER_STEPS = 16  # ... and for a ray through a corner, where f has a kink at the root
+KINK = 0.05  # a gradient whose stencil is this far from linear straddles an edge of the solid
 ON_SURFACE = 1e-4  # |f| under this many voxels (/ L): a feature point already on the surface
 HALO = 1  # layers of samples read around a brick to know its neighbours' cells
 
@@ -77,9 +78,10 @@ class HermiteSampler:
         self._triangles = evaluator.runtime.cl.Kernel(evaluator.program, "sharp_triangles")
 
     def edges(self, first: np.ndarray, axis: np.ndarray, fa: np.ndarray, fb: np.ndarray,
-              grid) -> tuple[np.ndarray, np.ndarray]:
+              grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """first: (V, 3) global grid nodes; axis (V,); fa, fb the samples at both ends.
-        Returns t (V,) in (0, 1) along the edge and unit gradients (V, 3), float64."""
+        Returns t (V,) in (0, 1) along the edge, unit gradients (V, 3) and how far each
+        gradient's stencil is from linear (see KINK), float64."""
         step = np.zeros((len(first), 3))
         step[np.arange(len(first)), axis] = grid.h
         return self._run(grid.origin + grid.h * first, step, fa, fb, GRADIENT_STEP * grid.h,
@@ -118,13 +120,13 @@ class HermiteSampler:
         search = off & ((fa < 0) != (fb < 0))
         out = point.copy()
         if search.any():
-            t, _ = self._run(inner[search], far[search] - inner[search], fa[search], fb[search],
-                             1e-6, CORNER_STEPS)
+            t, _, _ = self._run(inner[search], far[search] - inner[search], fa[search],
+                                fb[search], 1e-6, CORNER_STEPS)
             out[search] = inner[search] + t[:, None] * (far[search] - inner[search])
         newton = np.flatnonzero(off & ~search)
         if len(newton):  # a point pushed against its cell's side: onto the nearest surface
             step = 1e-3 * np.abs(fp[newton]).max()
-            _, g = self._run(point[newton], np.zeros((len(newton), 3)), -np.ones(len(newton)),
+            _, g, _ = self._run(point[newton], np.zeros((len(newton), 3)), -np.ones(len(newton)),
                              np.ones(len(newton)), step, 0)
             flat = plane[newton] >= 0
             g[flat, plane[newton][flat]] = 0
@@ -147,19 +149,20 @@ class HermiteSampler:
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         inputs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in columns]
         outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, padded * np.dtype(real).itemsize)
-                for _ in range(4)]
+                for _ in range(5)]
         self._kernel.set_args(*outs, ev._params, *inputs, real(gradient_step), np.int32(steps))
         launch(queue, self._kernel, (padded // LANES,))
-        result = np.empty((4, padded), real)
+        result = np.empty((5, padded), real)
         for row, buf in zip(result, outs):
             cl.enqueue_copy(queue, row, buf)
         ev.evaluations += n * (steps + 4)
-        return result[0, :n].astype(np.float64), result[1:, :n].T.astype(np.float64)
+        return (result[0, :n].astype(np.float64), result[1:4, :n].T.astype(np.float64),
+                result[4, :n].astype(np.float64))
 
 
 def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.ndarray,
             t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None,
-            triangles=None) -> SharpMesh:
+            triangles=None, kink=None) -> SharpMesh:
     """The brick's mesh with face and cell points.
 
     samples: the brick's samples with HALO layers around them; node, axis: each
@@ -170,7 +173,9 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     surface(start, end): where segments (brick voxel coordinates) cross f = 0, as a
     fraction of the way (NaN: they do not), to put feature points on the surface;
     triangles: each triangle's flat cell id and whether its corners' gradients
-    disagree (HermiteSampler.triangles; computed here when not given).
+    disagree (HermiteSampler.triangles; computed here when not given); kink: per
+    vertex, how far its gradient's stencil is from linear (> KINK: a mixed normal,
+    left out of its cell's quadric where the cell has others).
     """
     cells = np.asarray(samples.shape) - 2 * HALO - 1
     local = node.astype(np.float64)
@@ -203,7 +208,8 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     feature_cells = int(np.sum(single & feature))
     feature[face_points.cells] = True
     fan = single & feature
-    centres = _cell_points(edges, local, normals, fan, ids, cells, surface)
+    mixed = np.zeros(len(local), bool) if kink is None else kink > KINK
+    centres = _cell_points(edges, local, normals, fan, ids, cells, surface, mixed)
     fan_triangle = np.zeros(len(faces), bool)
     fan_triangle[near] = fan[tri_slot]
     mesh = _assemble(local, faces, fan_triangle, edges, fan, face_points, centres)
@@ -421,7 +427,8 @@ def _feature_cells(edges: _HalfEdges, normals, m) -> np.ndarray:
     return spread < COS_CELL
 
 
-def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface) -> np.ndarray:
+def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface,
+                 mixed) -> np.ndarray:
     """The quadric error minimiser of every fan cell's crossings, clamped into the cell
     (in the brick's voxel coordinates); one row per fan cell, in slot order."""
     fan_slots = np.flatnonzero(fan)
@@ -433,6 +440,12 @@ def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface) ->
     p = local[edges.a[take]] - corner[slot]  # each crossing once per sheet: the starts
     n = normals[edges.a[take]]
     m = len(fan_slots)
+    # Mixed normals (their stencil straddled an edge) pull the quadric off the edge; they
+    # count only in a cell where every normal is mixed.
+    bad = mixed[edges.a[take]]
+    all_bad = np.bincount(slot, weights=~bad, minlength=m) == 0
+    weight = np.where(bad & ~all_bad[slot], 0.0, 1.0)
+    n = n * weight[:, None]
     a = np.zeros((m, 3, 3))
     for i in range(3):
         for j in range(i, 3):

@@ -154,8 +154,8 @@ def test_wild_feature_points_are_kept_inside_their_cells(monkeypatch):
     monkeypatch.setattr(sharp, "EIGEN_FLOOR", 0.0)
     real = sharp._cell_points
 
-    def wild(*args):
-        points = real(*args[:-1], None)
+    def wild(edges, local, normals, fan, ids, cells, surface, mixed):
+        points = real(edges, local, normals, fan, ids, cells, None, mixed)
         corner = np.floor(points)
         return corner + np.clip((points - corner - 0.5) * 40 + 0.5, sharp.INSIDE, 1 - sharp.INSIDE)
 
