@@ -139,7 +139,7 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
                            __global const real *z0, __global const real *dx,
                            __global const real *dy, __global const real *dz,
                            __global const real *fa, __global const real *fb, const real step,
-                           const int steps) {
+                           const int steps, __global int *evaluations) {
     size_t g = get_global_id(0);
     vreal x = vload_real(g, x0), y = vload_real(g, y0), z = vload_real(g, z0);
     vreal ex = vload_real(g, dx), ey = vload_real(g, dy), ez = vload_real(g, dz);
@@ -150,6 +150,7 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
     // edge in different lanes get the same bits.
     vreal root = 0;
     vmask done = (vmask)(0);
+    int used = steps;
     for (int it = 0; it < steps; it++) {
         vreal t = clamp((a * vb - b * va) / (vb - va), a, b);
         vreal v = scene_sdf(x + t * ex, y + t * ey, z + t * ez, P);
@@ -163,7 +164,10 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
         b = where(move_a, b, t);
         vb = where(move_a, vb, v);
         last = where(move_a, (vreal)1, (vreal)-1);
-        if (all(done)) break;  // linear along the edge (flat faces): one step
+        if (all(done)) {  // linear along the edge (flat faces): one step
+            used = it + 1;
+            break;
+        }
     }
     vreal t = where(done, root, (a * vb - b * va) / (vb - va));
     t = clamp(t, (real)0.001, (real)0.999);
@@ -183,6 +187,7 @@ __kernel void edge_hermite(__global real *t_out, __global real *gx_out, __global
     // where f is linear there (zero, on the surface); a kink inside the stencil (an edge of
     // the solid within `step`) leaves a sum of the order of the samples: that gradient
     // mixes two faces' and is no face's normal.
+    atomic_add(evaluations, (used + 4) * LANES);
     vreal spread = fabs(f0) + fabs(f1) + fabs(f2) + fabs(f3);
     vstore_real(fabs(f0 + f1 + f2 + f3) / where(spread > 0, spread, (vreal)1), g, kink_out);
 }

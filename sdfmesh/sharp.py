@@ -150,12 +150,16 @@ class HermiteSampler:
         inputs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in columns]
         outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, padded * np.dtype(real).itemsize)
                 for _ in range(5)]
-        self._kernel.set_args(*outs, ev._params, *inputs, real(gradient_step), np.int32(steps))
+        count = np.zeros(1, np.int32)
+        count_b = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=count)
+        self._kernel.set_args(*outs, ev._params, *inputs, real(gradient_step), np.int32(steps),
+                              count_b)
         launch(queue, self._kernel, (padded // LANES,))
         result = np.empty((5, padded), real)
         for row, buf in zip(result, outs):
             cl.enqueue_copy(queue, row, buf)
-        ev.evaluations += n * (steps + 4)
+        cl.enqueue_copy(queue, count, count_b)
+        ev.evaluations += int(count[0])  # the steps each work-item took, all its lanes
         return (result[0, :n].astype(np.float64), result[1:4, :n].T.astype(np.float64),
                 result[4, :n].astype(np.float64))
 
