@@ -343,15 +343,19 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     def surface(inner, point, far, plane):  # brick voxel coordinates in and out
         scene = [grid.origin + grid.h * (start + q) for q in (inner, point, far)]
         tolerance = sharp.ON_SURFACE * grid.h * plan.lipschitz_finite
-        moved = worker.hermite.onto_surface(*scene, tolerance, plane)
+        moved = worker.hermite.onto_surface(*scene, tolerance, plane, sharp.GRADIENT_STEP * grid.h)
         return (moved - grid.origin) / grid.h - start
+
+    def distance(points):  # brick voxel coordinates -> |f| / L in voxels
+        values = worker.sampler.evaluator.points(grid.origin + grid.h * (start + points))
+        return np.abs(values) / (plan.lipschitz_finite * grid.h)
 
     cells = np.asarray(sampled.shape) - 2 * halo - 1
     local = node.astype(np.float64)
     local[rows, axis] += t
     triangles = worker.hermite.triangles(faces, local, normals, cells)
     mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface,
-                         triangles=triangles, kink=kink)
+                         triangles=triangles, kink=kink, distance=distance)
     problems = sharp.check_fans(mesh, len(node), cells)
     if problems:  # the construction's premises: a bug, never the user's input
         raise RuntimeError("sharp features broke their own rules: " + "; ".join(problems))

@@ -51,6 +51,7 @@ GRADIENT_STEP = 0.005  # the gradient's difference step, in voxels
 EDGE_STEPS = 10  # regula falsi steps for a grid edge's crossing
 CORNER_STEPS = 16  # ... and for a ray through a corner, where f has a kink at the root
 KINK = 0.05  # a gradient whose stencil is this far from linear straddles an edge of the solid
+OFF_SURFACE = 0.02  # voxels: a feature point farther from f = 0 than this is not used
 ON_SURFACE = 1e-4  # |f| under this many voxels (/ L): a feature point already on the surface
 HALO = 1  # layers of samples read around a brick to know its neighbours' cells
 
@@ -107,10 +108,12 @@ class HermiteSampler:
         return cell[:n].astype(np.int64), bent[:n].astype(bool)
 
     def onto_surface(self, inner: np.ndarray, point: np.ndarray, far: np.ndarray,
-                     tolerance: float, plane: np.ndarray) -> np.ndarray:
+                     tolerance: float, plane: np.ndarray,
+                     gradient_step: float) -> np.ndarray:
         """Each point where |f| <= tolerance; else where the segment inner -> far crosses
         f = 0; else one Newton step towards f = 0 along the gradient, kept in the plane
-        normal to axis `plane` (-1: free).  Scene units, (N, 3)."""
+        normal to axis `plane` (-1: free).  Scene units, (N, 3).  Every point's answer
+        depends on its own inputs alone (the bricks that share a face must agree)."""
         if not len(point):
             return point
         n = len(point)
@@ -125,9 +128,8 @@ class HermiteSampler:
             out[search] = inner[search] + t[:, None] * (far[search] - inner[search])
         newton = np.flatnonzero(off & ~search)
         if len(newton):  # a point pushed against its cell's side: onto the nearest surface
-            step = 1e-3 * np.abs(fp[newton]).max()
             _, g, _ = self._run(point[newton], np.zeros((len(newton), 3)), -np.ones(len(newton)),
-                             np.ones(len(newton)), step, 0)
+                                np.ones(len(newton)), gradient_step, 0)
             flat = plane[newton] >= 0
             g[flat, plane[newton][flat]] = 0
             norm2 = np.maximum(np.sum(g * g, axis=1), 1e-12)
@@ -166,7 +168,7 @@ class HermiteSampler:
 
 def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.ndarray,
             t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None,
-            triangles=None, kink=None) -> SharpMesh:
+            triangles=None, kink=None, distance=None) -> SharpMesh:
     """The brick's mesh with face and cell points.
 
     samples: the brick's samples with HALO layers around them; node, axis: each
@@ -179,7 +181,9 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     triangles: each triangle's flat cell id and whether its corners' gradients
     disagree (HermiteSampler.triangles; computed here when not given); kink: per
     vertex, how far its gradient's stencil is from linear (> KINK: a mixed normal,
-    left out of its cell's quadric where the cell has others).
+    left out of its cell's quadric where the cell has others); distance(points): |f| / L
+    in voxels at brick voxel coordinates, to refuse feature points that stayed off the
+    surface.
     """
     cells = np.asarray(samples.shape) - 2 * HALO - 1
     local = node.astype(np.float64)
@@ -207,13 +211,23 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     single = (np.bincount(edges.slot, minlength=m) - np.bincount(tri_slot, minlength=m)) == 2
     # (one disk: T = B - 2)
 
-    face_points = _face_points(edges, local, normals, order, cells, signs, single, ids, surface)
+    face_points = _face_points(edges, local, normals, order, cells, signs, single, ids, surface,
+                               distance)
     feature = _feature_cells(edges, normals, m)
     feature_cells = int(np.sum(single & feature))
     feature[face_points.cells] = True
     fan = single & feature
     mixed = np.zeros(len(local), bool) if kink is None else kink > KINK
-    centres = _cell_points(edges, local, normals, fan, ids, cells, surface, mixed)
+    centres, mass = _cell_points(edges, local, normals, fan, ids, cells, surface, mixed)
+    if distance is not None and len(centres):
+        centres, keep = _closest_centres(centres, mass, distance, surface)
+        # Still off the surface: marching cubes' triangles, unless a face point needs the fan.
+        fan_slots = np.flatnonzero(fan)
+        forced = np.zeros(m, bool)
+        forced[face_points.cells] = True
+        drop = ~keep & ~forced[fan_slots]
+        fan[fan_slots[drop]] = False
+        centres = centres[~drop]
     fan_triangle = np.zeros(len(faces), bool)
     fan_triangle[near] = fan[tri_slot]
     mesh = _assemble(local, faces, fan_triangle, edges, fan, face_points, centres)
@@ -303,7 +317,7 @@ def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
 
 
 def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single, ids,
-                 surface) -> _FacePoints:
+                 surface, distance) -> _FacePoints:
     h = len(edges.a)
     none = _FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
                        np.zeros(0, bool), np.zeros(0, np.int64))
@@ -347,15 +361,19 @@ def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single,
         return none
     samples = cells + 1
     key = np.ravel_multi_index(face_node.T, samples).astype(np.int64) * 3 + d
-    unique, first_row, index = np.unique(key[ok], return_index=True, return_inverse=True)
+    unique, first_row = np.unique(key[ok], return_index=True)
     picked = np.flatnonzero(ok)[first_row]
-    rows = np.arange(len(picked))
     y = _onto_surface(surface, (pa[picked] + pb[picked]) / 2, y[picked],
                       lambda q: _face_to_brick(q, face_node[picked], d[picked]),
                       lambda b: _brick_to_face(b, face_node[picked], d[picked]), d[picked])
-    position = face_node[picked].astype(np.float64)
-    position[rows, u[picked]] += y[:, 0]
-    position[rows, v[picked]] += y[:, 1]
+    position = _face_to_brick(y, face_node[picked], d[picked])
+    if distance is not None:  # a point the search could not put on the surface: no point
+        on = distance(position) <= OFF_SURFACE
+        ok &= np.isin(key, unique[on])
+        unique, picked, position = unique[on], picked[on], position[on]
+        if not ok.any():
+            return none
+    index = np.searchsorted(unique, key[ok])
     edge = np.full(h, -1)
     edge[ok] = index.ravel()
     on_seam = (face_node[picked, d[picked]] == 0) | (face_node[picked, d[picked]] == cells[d[picked]])
@@ -437,7 +455,7 @@ def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface,
     (in the brick's voxel coordinates); one row per fan cell, in slot order."""
     fan_slots = np.flatnonzero(fan)
     if not len(fan_slots):
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros((0, 3))
     take = fan[edges.slot]
     slot = np.searchsorted(fan_slots, edges.slot[take])
     corner = np.stack(np.unravel_index(ids[fan_slots], cells), axis=1).astype(np.float64)
@@ -467,7 +485,24 @@ def _cell_points(edges: _HalfEdges, local, normals, fan, ids, cells, surface,
     moved = np.linalg.norm(x - mass, axis=1) > 1e-9
     x[moved] = _onto_surface(surface, mass[moved], x[moved], lambda q: corner[moved] + q,
                              lambda b: b - corner[moved], np.full(int(moved.sum()), -1))
-    return corner + x
+    return corner + x, corner + mass
+
+
+def _closest_centres(centres, mass, distance, surface):
+    """Where the quadric's point stayed off the surface (its tangent planes disagree),
+    the crossings' mean moved onto f = 0 may do better: the nearer of the two to the
+    surface, and whether it is within OFF_SURFACE."""
+    off = distance(centres)
+    worse = np.flatnonzero(off > OFF_SURFACE)
+    if len(worse) and surface is not None:
+        corner = np.floor(centres[worse])
+        other = surface(mass[worse], mass[worse], mass[worse], np.full(len(worse), -1))
+        other = corner + np.clip(other - corner, INSIDE, 1 - INSIDE)
+        other_off = distance(other)
+        better = other_off < off[worse]
+        centres[worse[better]] = other[better]
+        off[worse[better]] = other_off[better]
+    return centres, off <= OFF_SURFACE
 
 
 def _assemble(local, faces, fan_triangle, edges, fan, fp: _FacePoints, centres) -> SharpMesh:
