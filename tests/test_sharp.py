@@ -248,3 +248,20 @@ def test_a_seam_whose_two_sides_disagree_is_caught(monkeypatch, tmp_path):
     with pytest.raises(ValidationError):
         result.write(tmp_path / "x.stl")
     assert not (tmp_path / "x.stl").exists()
+
+
+def test_sierpinski_pieces_stay_apart_and_on_their_faces():
+    """The tetrahedra touch at points (ambiguous cells, which get no face points): the
+    parts stay those of marching cubes, and vertices lie on the exact pieces' faces."""
+    from truth import sierpinski_distance
+
+    node = n.Sierpinski(level=2, size=1.0)
+    plain = mesh_scene(node, resolution=48)
+    result = mesh_scene(node, resolution=48, sharp=True)
+    assert (result.check.components, result.check.genus) == (plain.check.components,
+                                                             plain.check.genus)
+    h = result.report["voxel_size"]
+    exact = lambda p: sierpinski_distance(p, 2)  # noqa: E731  (from the explicit tetrahedra)
+    vertex_error = np.abs(exact(result.vertices.astype(np.float64))) / h
+    assert np.quantile(vertex_error, 0.999) < 0.02
+    assert _errors(result, exact).max() < _errors(plain, exact).max()
