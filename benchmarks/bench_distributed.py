@@ -61,13 +61,14 @@ def run(resolution: int, client, folder: Path) -> dict:
 def brick_bytes(resolution: int) -> int:
     """The pickled size of a typical brick's result: what a worker sends the client."""
     import sdfmesh
-    from sdfmesh import bricks, meshing
+    from sdfmesh import bricks
+    from sdfmesh.grid import TIE_FRACTION, plan_grid
     from sdfmesh.pipeline import scene_bounds
     from sdfmesh.sampling import Evaluator
 
     scene = sdfmesh.load_scene(HERE.parent / "examples" / "menger.toml")
-    grid = meshing.plan_grid(*scene_bounds(scene), resolution)
-    plan = bricks.BrickPlan(grid, lipschitz=1.0, tie=meshing.TIE_FRACTION * grid.h)
+    grid = plan_grid(*scene_bounds(scene), resolution)
+    plan = bricks.BrickPlan(grid, lipschitz=1.0, tie=TIE_FRACTION * grid.h)
     worker = bricks.BrickMesher(Evaluator(scene.root))
     sizes = [len(pickle.dumps(bricks.mesh_brick(worker, plan, i))) for i in
              range(0, len(plan), max(1, len(plan) // 8))]

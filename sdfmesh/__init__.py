@@ -17,7 +17,8 @@ from .errors import (DeviceError, NonFiniteError, NothingToMesh, SceneError, Sdf
                      UsageError, ValidationError)
 from .nodes import NODE_TYPES, Node
 from .pipeline import MeshResult, mesh_scene
-from .sampling import Evaluator, Grid
+from .grid import Grid
+from .sampling import Evaluator
 from .scene import Scene, load_scene, scene_from_table
 from .validate import MeshCheck, check_mesh
 

@@ -120,11 +120,11 @@ def _baseline(scene, res):
     import numpy as np
     from skimage import measure
 
-    from . import meshing
+    from .grid import plan_grid
     from .pipeline import peak_memory_bytes, scene_bounds
 
     lo, hi = scene_bounds(scene)
-    grid = meshing.plan_grid(lo, hi, res)
+    grid = plan_grid(lo, hi, res)
     start = time.perf_counter()
     nx, ny, nz = grid.shape
     values = np.empty(grid.shape, dtype=np.float32)
@@ -154,11 +154,11 @@ def _fogleman(scene, res):
     import sdf as fsdf
     import trimesh
 
-    from . import meshing
+    from .grid import plan_grid
     from .pipeline import peak_memory_bytes, scene_bounds
 
     lo, hi = scene_bounds(scene)
-    grid = meshing.plan_grid(lo, hi, res)
+    grid = plan_grid(lo, hi, res)
     far = grid.origin + grid.h * (np.asarray(grid.shape) - 1)
     evaluations = [0]
 
@@ -310,20 +310,16 @@ def plot(records: list[dict], path: Path) -> Path:
 
 
 def main(argv=None) -> int:
-    import argparse
+    """`python -m sdfmesh.bench`, with the options of `sdfmesh bench` (sdfmesh/cli/bench.py)."""
+    from .cli.bench import standalone_parser
+
+    return run(standalone_parser().parse_args(argv))
+
+
+def run(args) -> int:
+    """The sweep, or one child process's point or error measurement."""
     import tempfile
 
-    ap = argparse.ArgumentParser(prog="sdfmesh bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="two small resolutions")
-    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated: " + ", ".join(SCENES))
-    ap.add_argument("--resolutions", help="comma-separated, e.g. 64,128,256")
-    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated: " + ", ".join(METHODS))
-    ap.add_argument("--repeat", type=int, default=3, help="runs per point (the median is kept)")
-    ap.add_argument("--out", default="benchmarks/results", help="folder for bench.md, .json, .png")
-    ap.add_argument("--point", nargs=4, help=argparse.SUPPRESS)
-    ap.add_argument("--error", nargs=3, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
     if args.point:
         key, res, method, mesh_out = args.point
         print(json.dumps(run_point(key, int(res), method, mesh_out or None)))

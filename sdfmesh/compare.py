@@ -286,10 +286,11 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
     `resolution` gives for this scene (for an existing mesh: the voxels it
     would have been meshed with).
     """
-    from .pipeline import _as_scene, mesh_scene, plan
+    from .pipeline import mesh_scene, plan
     from .render import Renderer, make_camera, settings_from_table, view_from_table
+    from .scene import as_scene
 
-    scene = _as_scene(scene)
+    scene = as_scene(scene)
     resolution = resolution or scene.mesh.resolution
     voxel = plan(scene, resolution).h
     report: dict = {"resolution": resolution, "voxel_size": voxel}

@@ -54,7 +54,7 @@ class BrickJob:
 
     def plan(self):
         from .bricks import BrickPlan
-        from .sampling import Grid
+        from .grid import Grid
 
         grid = Grid(origin=np.array(self.origin), h=self.h, shape=tuple(self.shape))
         return BrickPlan(grid, cells=self.cells, sub=self.sub, lipschitz=self.lipschitz,
@@ -143,7 +143,7 @@ def check_cluster(client) -> dict:
 
 def check_worker_memory(limits: dict, need: int):
     """Each worker holds one brick (its samples, scratch and piece of mesh) at a time."""
-    from .meshing import format_bytes
+    from .memory import format_bytes
 
     for addr, limit in limits.items():
         if limit and need > limit:

@@ -5,34 +5,58 @@
     shape = (sphere(1) & box([1.5] * 3)).translate([0, 0.5, 0])
 
 `|` is union, `&` intersection, `-` difference; transforms and smooth blends are
-methods on every node.  Every argument is validated as in a scene file.
+methods on every node.  Every argument is validated as in a scene file.  Each
+function takes its node's parameters, positionally in the order the node declares
+them or by name; their defaults and checks are the node's own (nodes.py).
 """
 
 from __future__ import annotations
 
+import inspect
+
 from . import nodes as n
 
 
-def sphere(radius=1.0):
-    return n.Sphere(radius=radius)
+def _maker(cls, name: str, prepare=None):
+    """The DSL function `name` for node class `cls`: arguments by the node's Params."""
+    names = [p.name for p in cls.params]
+
+    def make(*args, **values):
+        if len(args) > len(names):
+            raise TypeError(f"{name}() takes {len(names)} positional arguments but {len(args)} "
+                            "were given")
+        for key in values:
+            if key not in names:
+                raise TypeError(f"{name}() got an unexpected keyword argument {key!r}")
+        for key, value in zip(names, args):
+            if key in values:
+                raise TypeError(f"{name}() got multiple values for argument {key!r}")
+            values[key] = value
+        return cls(**(prepare(values) if prepare else values))
+
+    make.__name__ = make.__qualname__ = name
+    make.__doc__ = cls.doc or f"A {cls.type_name} node."
+    make.__signature__ = inspect.Signature(
+        [inspect.Parameter(p.name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=p.default)
+         for p in cls.params])
+    return make
 
 
-def box(size=(1.0, 1.0, 1.0), round=0.0):
-    if isinstance(size, (int, float)):
-        size = (size, size, size)
-    return n.Box(size=size, round=round)
+def _cube(values: dict) -> dict:
+    """box(1.5): a number for size means a cube."""
+    if isinstance(values.get("size"), (int, float)):
+        values["size"] = (values["size"],) * 3
+    return values
 
 
-def torus(major_radius=1.0, minor_radius=0.25):
-    return n.Torus(major_radius=major_radius, minor_radius=minor_radius)
-
-
-def cylinder(radius=0.5, height=1.0):
-    return n.Cylinder(radius=radius, height=height)
-
-
-def plane(normal=(0.0, 1.0, 0.0), offset=0.0):
-    return n.Plane(normal=normal, offset=offset)
+sphere = _maker(n.Sphere, "sphere")
+box = _maker(n.Box, "box", prepare=_cube)
+torus = _maker(n.Torus, "torus")
+cylinder = _maker(n.Cylinder, "cylinder")
+plane = _maker(n.Plane, "plane")
+menger = _maker(n.Menger, "menger")
+sierpinski = _maker(n.Sierpinski, "sierpinski")
+mandelbulb = _maker(n.Mandelbulb, "mandelbulb")
 
 
 def union(*children):
@@ -47,28 +71,17 @@ def difference(*children):
     return n.Difference(*children)
 
 
-def smooth_union(*children, k=0.1):
-    return n.SmoothUnion(*children, k=k)
+def smooth_union(*children, **k):
+    """Smooth union of `children`, blended over k (the node's default unless given)."""
+    return n.SmoothUnion(*children, **k)
 
 
-def smooth_intersection(*children, k=0.1):
-    return n.SmoothIntersection(*children, k=k)
+def smooth_intersection(*children, **k):
+    return n.SmoothIntersection(*children, **k)
 
 
-def smooth_difference(*children, k=0.1):
-    return n.SmoothDifference(*children, k=k)
-
-
-def menger(level=3, size=2.0):
-    return n.Menger(level=level, size=size)
-
-
-def sierpinski(level=4, size=1.0):
-    return n.Sierpinski(level=level, size=size)
-
-
-def mandelbulb(power=8.0, iterations=8):
-    return n.Mandelbulb(power=power, iterations=iterations)
+def smooth_difference(*children, **k):
+    return n.SmoothDifference(*children, **k)
 
 
 def displace(child, **fbm):

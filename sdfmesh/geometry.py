@@ -1,8 +1,41 @@
-"""Distances between points and triangle meshes (NumPy, vectorised)."""
+"""Triangle-mesh geometry in NumPy: cross products, index types, distances, samples, projection.
+
+Vectorised over faces or points: face cross products, the index type a mesh
+needs, distances to a mesh, samples on it, and steps onto a surface.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def index_dtype(count: int):
+    """int32 for indices below 2^31 - 1 (half the memory, and what SciPy and the exporters
+    take without a copy), else int64."""
+    return np.int32 if count < 2 ** 31 - 1 else np.int64
+
+
+def triangle_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(b - a) x (c - a) for every triangle (N, 3): along its normal (counter-clockwise
+    corners: outward), twice its area long.  Written out: np.cross is slower."""
+    u, w = b - a, c - a
+    return np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1],
+                     u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
+                     u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)
+
+
+def face_cross_chunks(verts: np.ndarray, faces: np.ndarray, chunk: int = 1 << 20, centre=None):
+    """(first face, corners a, cross products) a chunk of faces at a time: the corner
+    gathers and cross products of all faces at once would take about 150 bytes per
+    triangle.  With `centre`, corners are float64 about it (which keeps sums of volumes
+    well conditioned far from the origin)."""
+    for s in range(0, len(faces), chunk):
+        f = faces[s:s + chunk]
+        if centre is None:
+            a, b, c = verts[f[:, 0]], verts[f[:, 1]], verts[f[:, 2]]
+        else:
+            a, b, c = (verts[f[:, i]].astype(np.float64) - centre for i in range(3))
+        yield s, a, triangle_cross(a, b, c)
 
 
 def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -100,7 +133,7 @@ def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0
     """`count` points spread over the faces, area-weighted, uniformly within each face."""
     rng = np.random.default_rng(seed)
     a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = 0.5 * np.linalg.norm(triangle_cross(a, b, c), axis=1)
     pick = rng.choice(len(faces), size=count, p=area / area.sum())
     u, v = rng.random(count), rng.random(count)
     flip = u + v > 1
@@ -125,3 +158,13 @@ def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float 
             too_far = length > max_move
             p[too_far] = points[too_far] + moved[too_far] * (max_move / length[too_far])[:, None]
     return p
+
+
+def project_vertices(evaluate, verts: np.ndarray, h: float, steps: int = 3):
+    """Move vertices onto f = 0 along the gradient, never more than one voxel `h`.
+
+    A vertex whose step would leave the voxel around its start is stopped at
+    the voxel's edge: where the gradient is not defined (a sharp edge, a crease
+    of a distance bound) the step can point anywhere.
+    """
+    return project_to_surface(evaluate, verts, steps=steps, eps=1e-3 * h, max_move=h)

@@ -11,14 +11,20 @@ import time
 from contextlib import contextmanager
 import numpy as np
 
-from . import bricks, codegen, meshers, meshing, stream
+from . import bricks, codegen, meshers, stream
 from .errors import NothingToMesh, UsageError, ValidationError
 from .export import write_mesh
+from .geometry import project_vertices, triangle_cross
+from .grid import (GRID_OFFSET, PAD_CELLS, TIE_FRACTION, Grid, float32_sign_errors, plan_grid,
+                   resolution_for_feature)
+from .memory import (check_stream_memory, default_memory_budget, estimate_peak_bytes,
+                     estimate_triangles, proc_bytes)
 from .nodes import Node, Offset
+from .parts import component_volumes, remove_small_parts, volumes_by_label
 from .progress import QUIET, Progress
 from .runtime import default_runtime
-from .sampling import Evaluator, Grid
-from .scene import Scene
+from .sampling import Evaluator
+from .scene import Scene, as_scene
 from .validate import MeshCheck, check_mesh
 
 
@@ -99,10 +105,6 @@ class MeshResult:
         return out
 
 
-def _as_scene(scene) -> Scene:
-    return scene if isinstance(scene, Scene) else Scene(root=scene)
-
-
 def scene_bounds(scene: Scene):
     if scene.mesh.bounds is not None:
         return np.array(scene.mesh.bounds[0]), np.array(scene.mesh.bounds[1])
@@ -110,9 +112,9 @@ def scene_bounds(scene: Scene):
 
 
 def plan(scene: Scene | Node, resolution: int | None = None):
-    scene = _as_scene(scene)
+    scene = as_scene(scene)
     lo, hi = scene_bounds(scene)
-    return meshing.plan_grid(lo, hi, resolution or scene.mesh.resolution)
+    return plan_grid(lo, hi, resolution or scene.mesh.resolution)
 
 
 class _Stopwatch:
@@ -137,7 +139,7 @@ CHECKS = ("full", "own", "strict")
 
 
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
-               max_memory: int | None = None, grid_offset: float = meshing.GRID_OFFSET,
+               max_memory: int | None = None, grid_offset: float = GRID_OFFSET,
                progress: Progress = QUIET, use_manifold3d: bool = True,
                thicken: float | str | None = None, remove_specks: bool = False,
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
@@ -170,7 +172,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     voxels; sdfmesh/simplify.py): each brick with its seams kept, then the whole mesh;
     the topology is kept, and the report gives the distance measured afterwards.
     """
-    scene = _as_scene(scene)
+    scene = as_scene(scene)
     watch = _Stopwatch()
     memory = MemoryWatch()
     if method not in ("auto", "sparse", "dense"):
@@ -191,15 +193,15 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     lo, hi = scene_bounds(scene)
     root, thickness = _thickened(scene.root, thicken, float(np.max(hi - lo)), resolution)
     lo, hi = lo - thickness, hi + thickness
-    grid = meshing.plan_grid(lo, hi, resolution, offset=grid_offset)
+    grid = plan_grid(lo, hi, resolution, offset=grid_offset)
     tolerance = parse_tolerance(tolerance, grid.h)
     if tolerance and (project or remove_specks):
         raise UsageError("--tolerance: simplify after --project or --remove-specks is not "
                          "supported; use one or the other")
     itemsize = 8 if precision == "double" else 4
-    budget = max_memory or meshing.default_memory_budget()
+    budget = max_memory or default_memory_budget()
     brick = min(brick, max(grid.shape) - 1)
-    meshing.check_stream_memory(grid, brick, itemsize, budget)  # before anything is built
+    check_stream_memory(grid, brick, itemsize, budget)  # before anything is built
 
     with watch.stage("codegen"):
         generated = codegen.generate(root)
@@ -208,14 +210,14 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         evaluator = Evaluator(root, precision=precision, runtime=runtime, generated=generated)
         worker = bricks.BrickMesher(evaluator, mesher=mesher, keep_parts=stream_to is None)
     with watch.stage("plan"):
-        triangles = meshing.estimate_triangles(evaluator, lo, hi, resolution)
-        estimate = meshing.check_stream_memory(grid, brick, itemsize, budget,
+        triangles = estimate_triangles(evaluator, lo, hi, resolution)
+        estimate = check_stream_memory(grid, brick, itemsize, budget,
                                                triangles if stream_to is None else 0,
                                                judge=check != "own" and stream_to is None)
     meshers.set_threads(threads)
     lipschitz = np.inf if method == "dense" else root.lipschitz()
     plan_ = bricks.BrickPlan(grid, cells=brick, lipschitz=lipschitz,
-                             tie=meshing.TIE_FRACTION * grid.h, sharp=sharp,
+                             tie=TIE_FRACTION * grid.h, sharp=sharp,
                              tolerance=tolerance or 0.0)
     progress.stage("meshing")
     sink = None
@@ -243,7 +245,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     sign_errors = (0, 0)
     if precision == "float":
         with watch.stage("precision_check"):
-            sign_errors = meshing.float32_sign_errors(
+            sign_errors = float32_sign_errors(
                 Evaluator(root, precision="double", runtime=runtime, generated=generated),
                 streamed.near_values, streamed.near_index, grid)
         if sign_errors[0]:
@@ -430,7 +432,7 @@ def _mesh_on_cluster(client, root, plan_, precision, mesher, itemsize, triangles
 
     limits = distributed.check_cluster(client)
     per_brick = triangles / max(1, len(plan_)) * 4  # a brick may hold 4x its share
-    distributed.check_worker_memory(limits, meshing.estimate_peak_bytes(
+    distributed.check_worker_memory(limits, estimate_peak_bytes(
         plan_.grid, itemsize, int(per_brick), manifold3d=False, brick=plan_.cells))
     job = distributed.job_for(root, plan_, precision, mesher, keep_parts=sink is None)
     return distributed.mesh_bricks(client, job, len(plan_), triangles, progress=progress.update,
@@ -448,7 +450,7 @@ def _validate(verts, faces, topology, geometry, centre, check, memory):
 
     if topology is None:
         general = check_mesh(verts, faces, use_manifold3d=check != "own")
-        return general, None, meshing.component_volumes(verts, faces)
+        return general, None, component_volumes(verts, faces)
     judge = None
     if check != "own" and faces is not None and len(faces):  # a streamed mesh is never held
         judge = _Manifold3dJob(verts, faces, how="construct" if check == "strict" else "merge")
@@ -456,8 +458,8 @@ def _validate(verts, faces, topology, geometry, centre, check, memory):
     result = check_certified(topology, geometry, None, reference)
     volumes = np.array([result.volume])
     if topology.components > 1 and topology.triangle_part is not None:
-        volumes = np.sort(meshing.volumes_by_label(verts, faces, topology.triangle_part,
-                                                   topology.components, centre))[::-1]
+        volumes = np.sort(volumes_by_label(verts, faces, topology.triangle_part,
+                                           topology.components, centre))[::-1]
     if judge is None:
         return result, None, volumes
 
@@ -474,13 +476,13 @@ def _clean(streamed, evaluator, grid, speck_volume, remove_specks, project, warn
     verts, faces, topology = streamed.verts, streamed.faces, streamed.topology
     removed = 0
     if remove_specks:
-        verts, faces, removed = meshing.remove_small_parts(verts, faces, speck_volume)
+        verts, faces, removed = remove_small_parts(verts, faces, speck_volume)
         if removed:
             topology = None
     flipped = None
     if project:
         before = _face_normals(verts, faces)
-        verts = meshing.project_vertices(evaluator.points, verts, grid.h).astype(np.float32)
+        verts = project_vertices(evaluator.points, verts, grid.h).astype(np.float32)
         flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
         if flipped:
             warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
@@ -489,8 +491,8 @@ def _clean(streamed, evaluator, grid, speck_volume, remove_specks, project, warn
 
 
 def _face_normals(verts, faces):
-    a = verts[faces[:, 0]].astype(np.float64)
-    return np.cross(verts[faces[:, 1]] - a, verts[faces[:, 2]] - a)
+    return triangle_cross(verts[faces[:, 0]].astype(np.float64), verts[faces[:, 1]],
+                          verts[faces[:, 2]])
 
 
 def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Node, float]:
@@ -499,7 +501,7 @@ def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Nod
     if thicken == "auto":
         # 1.5 voxels of the final grid, whose bounds grow by the distance itself:
         # h = (extent + 2 t) / (resolution - 2 pad) with t = 1.5 h.
-        h = extent / (resolution - 2 * meshing.PAD_CELLS - 3)
+        h = extent / (resolution - 2 * PAD_CELLS - 3)
         return Offset(root, distance=1.5 * h, path="thicken"), 1.5 * h
     distance = float(thicken)
     if not np.isfinite(distance) or distance < 0:
@@ -512,7 +514,7 @@ def _why_nothing(message: str, root: Node, grid: Grid, resolution: int) -> str:
     feature = root.smallest_feature()
     if feature is None or feature >= grid.h:
         return message
-    need = meshing.resolution_for_feature(feature, grid, resolution)
+    need = resolution_for_feature(feature, grid, resolution)
     return (f"{message}: the smallest features ({feature:.3g} across) are far under a voxel "
             f"({grid.h:.3g}), so no sample falls inside them; --resolution {need}, a lower "
             "fractal level, or --thicken auto (1.5 voxels) would show them")
@@ -522,7 +524,7 @@ def _feature_warnings(root: Node, grid: Grid, resolution: int) -> list[str]:
     feature = root.smallest_feature()
     if feature is None or feature >= 2 * grid.h:
         return []
-    need = meshing.resolution_for_feature(feature, grid, resolution)
+    need = resolution_for_feature(feature, grid, resolution)
     return [f"the smallest features ({feature:.3g}) are under 2 voxels ({grid.h:.3g} each): the mesh "
             f"stays closed but does not show them; --resolution {need} would"]
 
@@ -550,14 +552,8 @@ class MemoryWatch:
 
 def high_water_mark() -> int:
     """This process's peak resident memory since the last reset (VmHWM), or since it began."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return peak_memory_bytes()
+    found = proc_bytes("/proc/self/status", "VmHWM")
+    return peak_memory_bytes() if found is None else found
 
 
 def peak_memory_bytes() -> int:

@@ -2,36 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .codegen import GeneratedSdf, generate
 from .errors import NonFiniteError
+from .grid import TIE_SHIFT, Grid
 from .kernels import read_kernel
 from .nodes import Node
 from .runtime import Runtime, default_runtime, launch
 
 LANES = 16
-# The tie rule's direction, in voxels: a hundredth of a voxel, generic enough
-# not to lie in the planes fractals are built on (axes, thirds, x+y=0, ...).
-TIE_SHIFT = (0.00577, 0.00618, 0.00532)
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Sample positions origin + h * (i, j, k) for i < shape[0], ..."""
-
-    origin: np.ndarray  # (3,) float64
-    h: float
-    shape: tuple[int, int, int]
-
-    @property
-    def samples(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64))
-
-    def position(self, index) -> np.ndarray:
-        return self.origin + self.h * np.asarray(index, dtype=float)
 
 
 class Evaluator:

@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import SceneError
+from .errors import SceneError, UsageError
+from .grid import MIN_RESOLUTION
 from .nodes import MAX_DEPTH, MAX_NODES, NODE_TYPES, Node, _show
 
 PRECISIONS = ("float", "double")
@@ -52,6 +53,16 @@ class Scene:
     mesh: MeshSettings = field(default_factory=MeshSettings)
     render: dict = field(default_factory=dict)
     source: str = "<python>"
+
+
+def as_scene(value, name: str = "scene") -> Scene:
+    """A Scene as it is, or a node tree as a Scene with the default settings; the one rule
+    for API functions that take either."""
+    if isinstance(value, Scene):
+        return value
+    if isinstance(value, Node):
+        return Scene(root=value)
+    raise UsageError(f"{name}: must be a Scene or a node tree, got {type(value).__name__}")
 
 
 def build_node(table: Any, path: str = "sdf") -> Node:
@@ -85,8 +96,8 @@ def _mesh_settings(table: Any) -> MeshSettings:
     res = table.get("resolution", MeshSettings.resolution)
     if isinstance(res, bool) or not isinstance(res, int):
         raise SceneError("mesh.resolution", f"must be a whole number, got {_show(res)}")
-    if res < 8:
-        raise SceneError("mesh.resolution", f"must be >= 8, got {res}")
+    if res < MIN_RESOLUTION:
+        raise SceneError("mesh.resolution", f"must be >= {MIN_RESOLUTION}, got {res}")
     bounds = table.get("bounds")
     if bounds is not None:
         ok = (isinstance(bounds, list) and len(bounds) == 2 and all(

@@ -84,9 +84,21 @@ class HermiteSampler:
         Returns t (V,) in (0, 1) along the edge, unit gradients (V, 3) and how far each
         gradient's stencil is from linear (see KINK), float64."""
         step = np.zeros((len(first), 3))
-        step[np.arange(len(first)), axis] = grid.h
-        return self._run(grid.origin + grid.h * first, step, fa, fb, GRADIENT_STEP * grid.h,
-                         EDGE_STEPS)
+        rows = np.arange(len(first))
+        step[rows, axis] = grid.h
+        start = grid.origin + grid.h * first
+        t, normals, kink = self._run(start, step, fa, fb, GRADIENT_STEP * grid.h, EDGE_STEPS)
+        # A mixed gradient again with a stencil ten times smaller: unless the crossing is
+        # on the solid's edge itself, it then sees one face.
+        mixed = np.flatnonzero(kink > KINK)
+        if len(mixed):
+            at = start[mixed] + t[mixed, None] * step[mixed]
+            _, closer, closer_kink = self._run(at, np.zeros_like(at), -np.ones(len(mixed)),
+                                               np.ones(len(mixed)), 0.1 * GRADIENT_STEP * grid.h, 0)
+            better = closer_kink <= KINK
+            normals[mixed[better]] = closer[better]
+            kink[mixed[better]] = closer_kink[better]
+        return t, normals, kink
 
     def triangles(self, faces: np.ndarray, local: np.ndarray, normals: np.ndarray,
                   cells) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .geometry import face_cross_chunks, index_dtype
+
 
 @dataclass
 class MeshCheck:
@@ -82,7 +84,7 @@ def _edge_topology(start: np.ndarray, end: np.ndarray, n_vertices: int) -> _Edge
     from scipy import sparse
 
     n = len(start)
-    index_type = np.int32 if n < 2 ** 31 - 1 else np.int64
+    index_type = index_dtype(n)
     ids = np.arange(1, n + 1, dtype=index_type)
     a = sparse.csr_matrix((ids, (start, end)), shape=(n_vertices, n_vertices))  # sums duplicates
     a.sort_indices()
@@ -221,7 +223,7 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
     """Counts and checks for an indexed triangle mesh (verts (V, 3), faces (F, 3))."""
     verts = np.asarray(verts, dtype=np.float64)
     faces = np.asarray(faces)
-    faces = faces.astype(np.int32 if len(verts) < 2 ** 31 - 1 else np.int64, copy=False)
+    faces = faces.astype(index_dtype(len(verts)), copy=False)
     nv = len(verts)
     job = _Manifold3dJob(verts, faces) if use_manifold3d and len(faces) else None
 
@@ -255,19 +257,9 @@ def check_mesh(verts: np.ndarray, faces: np.ndarray, use_manifold3d: bool = True
 
 
 def volume_and_area(verts, faces, chunk: int = 1 << 20):
-    """Signed volume, total area and the number of zero-area triangles.
-
-    In chunks of faces: the corner gathers and cross products of all faces at
-    once would take about 150 bytes per triangle.
-    """
+    """Signed volume, total area and the number of zero-area triangles (in chunks of faces)."""
     volume, area, degenerate = 0.0, 0.0, 0
-    for s in range(0, len(faces), chunk):
-        f = faces[s:s + chunk]
-        a, b, c = verts[f[:, 0]], verts[f[:, 1]], verts[f[:, 2]]
-        u, w = b - a, c - a
-        cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1],
-                          u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
-                          u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)  # np.cross is slower
+    for _, a, cross in face_cross_chunks(verts, faces, chunk):
         areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross))
         volume += float(np.einsum("ij,ij->", a, cross) / 6.0)
         area += float(areas.sum())

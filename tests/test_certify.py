@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 import sdfmesh
-from sdfmesh import bricks, certify, meshers, meshing, stream
+from sdfmesh import bricks, certify, meshers, stream
 from sdfmesh import nodes as n
+from sdfmesh.grid import TIE_FRACTION, plan_grid
 from sdfmesh.sampling import Evaluator
 from sdfmesh.validate import _Manifold3dJob, check_certified, check_mesh
 
@@ -24,8 +25,8 @@ def torus_block():
     """One brick's Flying Edges mesh of a torus (genus 1), in index units."""
     node = n.Torus(major_radius=0.6, minor_radius=0.25)
     ev = Evaluator(node)
-    grid = meshing.plan_grid(*node.bounds(), 28)
-    values = ev.grid(grid, tie=meshing.TIE_FRACTION * grid.h)
+    grid = plan_grid(*node.bounds(), 28)
+    values = ev.grid(grid, tie=TIE_FRACTION * grid.h)
     local, faces = meshers.mesh_block(values)
     node_, axis, on_edge = meshers.edge_of_vertex(local)
     assert on_edge.all()
@@ -132,8 +133,8 @@ def test_a_triangle_outside_its_cell_is_not_a_marching_cubes_mesh(certifier, tor
 def streamed_torus(cells, drop=None):
     node = n.Torus(major_radius=0.6, minor_radius=0.25)
     ev = Evaluator(node)
-    grid = meshing.plan_grid(*node.bounds(), 40)
-    plan = bricks.BrickPlan(grid, cells=cells, lipschitz=1.0, tie=meshing.TIE_FRACTION * grid.h)
+    grid = plan_grid(*node.bounds(), 40)
+    plan = bricks.BrickPlan(grid, cells=cells, lipschitz=1.0, tie=TIE_FRACTION * grid.h)
     worker = bricks.BrickMesher(ev)
     if drop is not None:  # lose one triangle of one brick, on its seam
         real = meshers.mesh_block

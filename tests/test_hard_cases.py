@@ -7,7 +7,8 @@ import pytest
 from truth import menger_occupancy, solid_genus
 
 import sdfmesh
-from sdfmesh import meshing
+from sdfmesh.grid import GRID_OFFSET, plan_grid
+from sdfmesh.parts import component_volumes
 from sdfmesh import nodes as n
 from sdfmesh.sampling import Evaluator
 
@@ -15,12 +16,12 @@ pytestmark = pytest.mark.device
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
-@pytest.mark.parametrize("offset", [0.0, meshing.GRID_OFFSET])
+@pytest.mark.parametrize("offset", [0.0, GRID_OFFSET])
 def test_menger_on_grids_aligned_with_its_thirds(offset, mesh):
     """Resolution 58 with 2 padding cells each side: h = 2/54 = 1/27, so every Menger plane of
     level 2 (multiples of 1/9) lies exactly on samples when the offset is 0."""
     node = n.Menger(level=2, size=2.0)
-    grid = meshing.plan_grid(*node.bounds(), 58, offset=offset)
+    grid = plan_grid(*node.bounds(), 58, offset=offset)
     planes = (np.array([-1 / 3, 1 / 3]) - grid.origin[0]) / grid.h
     assert np.allclose(planes, np.round(planes)) == (offset == 0.0)
     result = mesh(node, 58, grid_offset=offset)
@@ -29,7 +30,7 @@ def test_menger_on_grids_aligned_with_its_thirds(offset, mesh):
     assert c.genus == solid_genus(menger_occupancy(2))
 
 
-@pytest.mark.parametrize("offset", [0.0, meshing.GRID_OFFSET])
+@pytest.mark.parametrize("offset", [0.0, GRID_OFFSET])
 def test_sierpinski_on_dyadic_grids_keeps_pieces_apart(offset, mesh):
     """h = 1/16 puts samples on the pieces' faces and touching points when the offset is 0.
     The pieces come out as separate closed parts, never joined by pinch vertices."""
@@ -46,7 +47,7 @@ def test_sierpinski_thickened_is_one_printable_part(mesh):
     c, r = result.check, result.report
     assert c.manifold and c.pinch_vertices == 0
     assert r["thicken"] == pytest.approx(1.5 * result.grid.h)
-    volumes = meshing.component_volumes(result.vertices, result.faces)
+    volumes = component_volumes(result.vertices, result.faces)
     # One part holds the solid; anything else is a counted speck.
     assert volumes[0] > 0.999 * volumes.sum()
     assert r["specks"] == int(np.sum(volumes < 2 * result.grid.h ** 3)) == len(volumes) - 1
@@ -74,7 +75,7 @@ def test_features_thinner_than_a_voxel_warn_but_stay_closed(mesh):
     assert f"{feature:.3g}" in warning
     need = int(warning.split("--resolution ")[1].split()[0])
     # At the suggested resolution the finest holes span 2 voxels.
-    grid = meshing.plan_grid(*n.Menger(level=5).bounds(), need)
+    grid = plan_grid(*n.Menger(level=5).bounds(), need)
     assert feature >= 2 * grid.h * 0.999
 
 

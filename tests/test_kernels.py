@@ -6,7 +6,7 @@ from conftest import catalogue, sample_box
 
 from sdfmesh import codegen
 from sdfmesh import nodes as n
-from sdfmesh.meshing import plan_grid
+from sdfmesh.grid import plan_grid
 from sdfmesh.sampling import Evaluator
 
 pytestmark = pytest.mark.device
@@ -68,7 +68,7 @@ def test_grid_kernel_matches_points_kernel(runtime, rng):
 def test_tie_rule_takes_the_sign_a_hair_away(runtime):
     ev = Evaluator(n.Sphere(radius=1.0), runtime=runtime)
     # Samples at spacing 0.5 from -1.5: x = -1 and x = 1 lie exactly on the sphere.
-    from sdfmesh.sampling import Grid
+    from sdfmesh.grid import Grid
     grid = Grid(origin=np.array([-1.5, 0.0, 0.0]), h=0.5, shape=(7, 1, 1))
     raw = ev.grid(grid)
     tied = ev.grid(grid, tie=1e-3)
@@ -81,7 +81,7 @@ def test_tie_rule_takes_the_sign_a_hair_away(runtime):
 
 def test_interior_zeros_of_a_bound_stay_inside(runtime):
     """Quilez's Menger bound is exactly 0 at some interior points on cell planes."""
-    from sdfmesh.sampling import Grid
+    from sdfmesh.grid import Grid
     from truth import menger_member
 
     interior_zero = np.array([-26 / 27, -21 / 27, -1 / 3])  # found on an aligned grid

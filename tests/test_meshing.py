@@ -9,7 +9,7 @@ from truth import menger_occupancy, solid_genus
 import sdfmesh
 from sdfmesh import nodes as n
 from sdfmesh.errors import NonFiniteError, NothingToMesh, UsageError
-from sdfmesh.meshing import plan_grid
+from sdfmesh.grid import plan_grid
 
 pytestmark = pytest.mark.device
 
@@ -176,7 +176,11 @@ def test_report_has_the_promised_fields(mesh):
                 "lipschitz", "evaluations", "device", "timings", "peak_memory_bytes",
                 "max_vertex_error"):
         assert key in report, key
-    for stage in ("codegen", "build", "sample", "mesh", "validate", "total"):
-        assert report["timings"][stage] >= 0
+    timings = report["timings"]
+    for stage in ("codegen", "build", "sample", "mesh", "validate"):
+        assert timings[stage] > 0, stage  # each stage ran and was timed
+    # One after another, these stages of the job fit in its wall time (sample and mesh are
+    # summed over bricks on threads, so they may not).
+    assert timings["codegen"] + timings["build"] + timings["validate"] <= timings["total"]
     assert report["euler_characteristic"] == 0 and report["genus"] == 1
     assert report["evaluations"] >= np.prod(report["grid_shape"])

@@ -29,3 +29,13 @@ def test_an_installed_package_reads_its_own_copy():
         assert examples_dir() == package / "examples"
     else:  # a source checkout: the top-level kernels/ folder
         assert kernel_dir() == package.parent / "kernels"
+
+
+def test_the_live_view_finds_its_page():
+    """sdfmesh/view/web/ goes into the wheel with the package (hatch's `packages`)."""
+    from sdfmesh.view import WEB_ROOT, static_files
+
+    assert WEB_ROOT == Path(sdfmesh.__file__).resolve().parent / "view" / "web"
+    files = static_files()
+    for url in ("/", "/index.html", "/app.js", "/style.css", "/vendor/three/three.module.js"):
+        assert files[url].is_file(), url

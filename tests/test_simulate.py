@@ -265,7 +265,7 @@ def test_bad_balls_are_refused_by_name():
 def run_cli(*argv):
     import argparse
 
-    from sdfmesh import simulate_cli
+    from sdfmesh.cli import simulate as simulate_cli
 
     parser = argparse.ArgumentParser(prog="sdfmesh")
     simulate_cli.add_parser(parser.add_subparsers(dest="command"))

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import sdfmesh
-from sdfmesh import bricks, meshers, meshing, stream
+from sdfmesh import bricks, meshers, stream
 from sdfmesh import nodes as n
 from sdfmesh.compare import geometry_metrics
+from sdfmesh.grid import TIE_FRACTION, plan_grid
 from sdfmesh.sampling import Evaluator
 
 pytestmark = pytest.mark.device
@@ -28,8 +29,8 @@ def key_triangles(node, axis, faces, shape):
 def whole_grid(root, resolution, mesher):
     """The reference: the whole grid sampled at once and meshed in one call."""
     ev = Evaluator(root)
-    grid = meshing.plan_grid(*root.bounds(), resolution)
-    values = ev.grid(grid, tie=meshing.TIE_FRACTION * grid.h)
+    grid = plan_grid(*root.bounds(), resolution)
+    values = ev.grid(grid, tie=TIE_FRACTION * grid.h)
     local, faces = meshers.mesh_block(values, mesher)
     node, axis, on_edge = meshers.edge_of_vertex(local)
     if mesher != "flying-edges":
@@ -40,7 +41,7 @@ def whole_grid(root, resolution, mesher):
 
 def streamed(ev, grid, lipschitz, cells, mesher="flying-edges"):
     plan = bricks.BrickPlan(grid, cells=cells, lipschitz=lipschitz,
-                            tie=meshing.TIE_FRACTION * grid.h)
+                            tie=TIE_FRACTION * grid.h)
     result = stream.mesh_bricks(plan, bricks.BrickMesher(ev, mesher=mesher))
     local = (result.verts.astype(np.float64) - grid.origin) / grid.h
     node, axis, _ = meshers.edge_of_vertex(local)  # float32 scene units: not exactly on
@@ -170,10 +171,10 @@ def smooth_field(rng, size):
 def test_pruning_skips_sub_bricks_far_from_the_surface():
     node = n.Sphere(radius=0.3)
     ev = Evaluator(node)
-    grid = meshing.plan_grid(np.full(3, -1.0), np.full(3, 1.0), 96)  # a small sphere, big bounds
+    grid = plan_grid(np.full(3, -1.0), np.full(3, 1.0), 96)  # a small sphere, big bounds
     pruned, pieces = streamed(ev, grid, 1.0, cells=32)
     pruned_evaluations = ev.evaluations
-    values = ev.grid(grid, tie=meshing.TIE_FRACTION * grid.h)
+    values = ev.grid(grid, tie=TIE_FRACTION * grid.h)
     assert pruned_evaluations < 0.3 * grid.samples
     local, faces = meshers.mesh_block(values)
     assert pieces == key_triangles(*meshers.edge_of_vertex(local)[:2], faces, grid.shape)

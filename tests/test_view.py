@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sdfmesh import view_cli
+from sdfmesh.cli import view as view_cli
 from sdfmesh.errors import UsageError, ValidationError
 from sdfmesh.view import (WEB_ROOT, Limits, OverBudget, ViewState, export_bytes, make_server,
                           serve_in_thread, static_files)
@@ -87,6 +87,7 @@ def test_serves_the_page_and_the_vendored_three_js(server):
     "/vendor/three/../../../view.py", "//etc/passwd", "/../../../../../../etc/passwd",
     "/%2e%2e/%2e%2e/%2e%2e/etc/passwd", "/view.py", "/web/index.html", "/index.html/..",
     "/.%2e/cli.py", "/app.js%00.png",
+    "/../server.py", "/%2e%2e/state.py", "/../../cli/__init__.py",  # the modules beside web/
 ])
 def test_path_traversal_and_foreign_files_are_refused(server, path):
     status, _, body = call(server, "GET", path)
@@ -135,7 +136,7 @@ def test_a_port_in_use_is_a_one_line_usage_error():
 
 
 def test_the_command_prints_its_address_serves_and_stops_on_ctrl_c():
-    code = ("import argparse, sys; from sdfmesh import view_cli; p = argparse.ArgumentParser(); "
+    code = ("import argparse, sys; from sdfmesh.cli import view as view_cli; p = argparse.ArgumentParser(); "
             "view_cli.add_parser(p.add_subparsers()); sys.exit(view_cli.run(p.parse_args()))")
     proc = subprocess.Popen([sys.executable, "-c", code, "view", str(MENGER), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -176,7 +177,15 @@ def test_every_slider_end_is_a_valid_value(example):
         assert p["min"] <= p["value"] <= p["max"]
         for value in (p["min"], p["value"], p["max"]):
             scene, _ = state.scene_with({p["path"]: value})
-            assert scene.root.to_dict() is not None
+            assert slider_value(scene, p) == pytest.approx(value)  # set where the path says
+
+
+def slider_value(scene, p):
+    """The value of slider `p` read back from the node at its path."""
+    node = next(node for node in scene.root.walk() if node.path == p["node_path"])
+    name, _, component = p["name"].partition("[")
+    value = node.values[name]
+    return value[int(component[:-1])] if component else value
 
 
 def test_vec3_components_are_separate_sliders():

@@ -2,48 +2,44 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
-from .errors import UsageError
+from ..errors import UsageError
+from . import options
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 640, 480
 
 
 def add_parser(subparsers):
     c = subparsers.add_parser("compare", help="compare a mesh with the ray-marched SDF, side by side")
-    c.add_argument("scene", help="scene file (.toml)")
+    c.add_argument("scene", help=options.SCENE_HELP)
     c.add_argument("-o", "--output", required=True, help="the side-by-side image (.png)")
     c.add_argument("--mesh", help="an existing mesh file to compare (default: mesh the scene)")
-    c.add_argument("--resolution", type=int,
-                   help="meshing resolution; distances are reported in its voxels")
-    c.add_argument("--report", help="write the measurements as JSON here")
+    options.add_resolution(c, "meshing resolution; distances are reported in its voxels")
+    options.add_report(c, "write the measurements as JSON here")
     c.add_argument("--width", type=int, help=f"width of each panel (default {DEFAULT_WIDTH})")
     c.add_argument("--height", type=int, help=f"height of each panel (default {DEFAULT_HEIGHT})")
     c.add_argument("--camera", metavar="X,Y,Z", help="camera position (default: frames the scene)")
     c.add_argument("--target", metavar="X,Y,Z", help="point looked at (default: the bounds' centre)")
     c.add_argument("--up", metavar="X,Y,Z", help="the direction shown upward (default 0,1,0)")
     c.add_argument("--fov", type=float, help="vertical field of view in degrees (default 45)")
-    c.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="override a scene value, e.g. --set sdf.level=2 (repeatable)")
-    c.add_argument("-q", "--quiet", action="store_true", help="no summary")
-    from .render_cli import SETTING_FLAGS
+    options.add_set(c)
+    options.add_quiet(c, "no summary")
+    from .render import SETTING_FLAGS
     c.set_defaults(**{dest: None for dest in SETTING_FLAGS})  # lighting from the scene's [render]
     return c
 
 
 def run(args) -> int:
-    from .compare import compare_scene, summary
-    from .export import atomic_write, check_output_path
-    from .render import make_camera, settings_from_table, view_from_table, write_png
-    from .render_cli import _settings_from_flags, _view_from_flags
-    from .scene import load_scene
+    from ..compare import compare_scene, summary
+    from ..export import check_output_path
+    from ..render import make_camera, settings_from_table, view_from_table, write_png
+    from ..scene import load_scene
+    from .render import _settings_from_flags, _view_from_flags
 
-    if args.resolution is not None and args.resolution < 8:
-        raise UsageError(f"--resolution must be >= 8, got {args.resolution}")
+    options.check_resolution(args)
     out = check_output_path(args.output, {".png": "png"})
-    if args.report:
-        check_output_path(args.report, {".json": "json"})
+    options.check_report(args)
     scene = load_scene(args.scene, args.set)
     view = {"width": DEFAULT_WIDTH, "height": DEFAULT_HEIGHT, **view_from_table(scene.render),
             **_view_from_flags(args)}
@@ -55,9 +51,7 @@ def run(args) -> int:
     write_png(out, result.image)
     if args.mesh:
         result.report["mesh"]["file"] = args.mesh
-    if args.report:
-        payload = json.dumps(result.report, indent=2).encode()
-        atomic_write(args.report, lambda f: f.write(payload))
+    options.write_report(args, result.report)
     for warning in result.report["warnings"]:
         print(f"sdfmesh: warning: {warning}", file=sys.stderr)
     if not args.quiet:

@@ -7,10 +7,10 @@ import { GLTFLoader } from '/vendor/three/addons/loaders/GLTFLoader.js';
 const $ = (id) => document.getElementById(id);
 const STILL_AFTER_MS = 150;      // no input for this long: the view is still, send a sharp frame
 const DRAFT_TARGET_MS = 60;      // drafts aim at about 15 frames per second (the goal: >= 10)
-const MIN_DRAFT_WIDTH = 48;      // drafts are multiples of 16 pixels wide (see view.py)
+const MIN_DRAFT_WIDTH = 48;      // drafts are multiples of 16 pixels wide (see view/state.py)
 const MIN_DRAFT_PIXELS = 48 * 36;
 // A draft is traced without shadows, reflections or ambient occlusion, with rays stopping
-// within a pixel of the surface (view.py: "draft"), at the size that keeps it near
+// within a pixel of the surface (view/__init__.py: "draft"), at the size that keeps it near
 // DRAFT_TARGET_MS; the sharp frame after the input stops has the full lighting.
 const DRAFT_LIGHTING = { shadows: 'none', reflections: 0, ao: false };
 const FRAME_LOG = 600;           // window.sdfmeshFrames keeps the last frames (benchmarks, tests)

@@ -10,13 +10,14 @@ import argparse
 import math
 from pathlib import Path
 
-from .errors import UsageError
+from ..errors import UsageError
+from . import options
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     s = subparsers.add_parser("simulate", help="drop spheres onto a scene: trajectories (.npz) "
                                                "and/or a sphere-traced GIF")
-    s.add_argument("scene", help="scene file (.toml)")
+    s.add_argument("scene", help=options.SCENE_HELP)
     s.add_argument("--balls", type=int, default=200, help="number of spheres (default 200)")
     s.add_argument("--seconds", type=float, default=4.0, help="simulated time (default 4)")
     s.add_argument("--trajectory", metavar="F.npz",
@@ -35,9 +36,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--height", type=int, default=360, help="GIF height in pixels (default 360)")
     s.add_argument("--no-ball-collisions", action="store_true",
                    help="spheres pass through one another (faster)")
-    s.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="override a scene value, e.g. --set sdf.level=2 (repeatable)")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+    options.add_set(s)
+    options.add_quiet(s)
     return s
 
 
@@ -66,13 +66,13 @@ def check_args(args):
             raise UsageError(f"--{flag}: must be >= 1, got {getattr(args, flag)}")
     if not args.trajectory and not args.output:
         raise UsageError("nothing to write: give --trajectory F.npz and/or -o F.gif")
-    from .simulate import check_trajectory_fits
+    from ..simulate import check_trajectory_fits
 
     # The recording is held in memory (the GIF is drawn from it too): refuse it before
     # the scene is even read, as the drop refuses too many --balls.
     check_trajectory_fits(args.seconds, args.dt, record_every(args.fps, args.dt), args.balls,
                           flags=True)
-    from .export import check_output_path
+    from ..export import check_output_path
 
     if args.trajectory:
         check_output_path(args.trajectory, {".npz": "npz"})
@@ -85,9 +85,9 @@ def record_every(fps: float, dt: float) -> int:
 
 
 def run(args) -> int:
-    from .progress import Progress
-    from .scene import load_scene
-    from .simulate import SimulationSettings, drop, render_frames, simulate
+    from ..progress import Progress
+    from ..scene import load_scene
+    from ..simulate import SimulationSettings, drop, render_frames, simulate
 
     check_args(args)
     scene = load_scene(args.scene, args.set)
@@ -102,7 +102,7 @@ def run(args) -> int:
         track.save(args.trajectory)
         written.append(f"{args.trajectory} ({len(track.time)} frames)")
     if args.output:
-        from .render import write_gif
+        from ..render import write_gif
 
         frames = render_frames(scene, track, args.width, args.height, progress)
         write_gif(args.output, frames, fps=1 / (every * args.dt))

@@ -13,36 +13,33 @@ import argparse
 import sys
 import threading
 
-from .errors import UsageError
+from ..errors import UsageError
+from . import options
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     v = subparsers.add_parser("view", help="serve a live view of a scene in the browser: sliders, "
                                            "the sphere-traced image and the mesh side by side")
-    v.add_argument("scene", help="scene file (.toml)")
+    v.add_argument("scene", help=options.SCENE_HELP)
     v.add_argument("--port", type=int, default=8000, help="TCP port (default 8000; 0: any free port)")
     v.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
-    v.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="override a scene value before serving, e.g. --set sdf.level=2 (repeatable)")
+    options.add_set(v, when=" before serving")
     v.add_argument("--max-resolution", type=int, default=256,
                    help="the finest mesh the page may ask for (default 256): the time budget")
-    v.add_argument("--max-memory", help="memory budget of one mesh, e.g. 1.5G "
-                                        "(default: 70%% of what is free)")
-    v.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    options.add_max_memory(v, "memory budget of one mesh, e.g. 1.5G (default: 70%% of what is free)")
+    options.add_quiet(v, "print nothing but errors")
     return v
 
 
 def run(args) -> int:
-    from .meshing import parse_bytes
-    from .view import Limits, ViewState, make_server
+    from ..grid import check_resolution
+    from ..view import Limits, ViewState, make_server
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port must be 0..65535, got {args.port}")
-    if args.max_resolution < 8:
-        raise UsageError(f"--max-resolution must be >= 8, got {args.max_resolution}")
-    limits = Limits(max_resolution=args.max_resolution,
-                    max_memory=parse_bytes(args.max_memory) if args.max_memory else None)
+    check_resolution(args.max_resolution, "--max-resolution")
+    limits = Limits(max_resolution=args.max_resolution, max_memory=options.max_memory(args))
     # The scene is checked before the port is taken, so a bad scene fails at once.
     state = ViewState(args.scene, args.set, limits, start_worker=False)
     server = make_server(state, args.host, args.port)
