@@ -223,13 +223,13 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     single = (np.bincount(edges.slot, minlength=m) - np.bincount(tri_slot, minlength=m)) == 2
     # (one disk: T = B - 2)
 
+    mixed = np.zeros(len(local), bool) if kink is None else kink > KINK
     face_points = _face_points(edges, local, normals, order, cells, signs, single, ids, surface,
-                               distance)
+                               distance, mixed)
     feature = _feature_cells(edges, normals, m)
     feature_cells = int(np.sum(single & feature))
     feature[face_points.cells] = True
     fan = single & feature
-    mixed = np.zeros(len(local), bool) if kink is None else kink > KINK
     centres, mass = _cell_points(edges, local, normals, fan, ids, cells, surface, mixed)
     if distance is not None and len(centres):
         centres, keep = _closest_centres(centres, mass, distance, surface)
@@ -329,7 +329,7 @@ def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
 
 
 def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single, ids,
-                 surface, distance) -> _FacePoints:
+                 surface, distance, mixed) -> _FacePoints:
     h = len(edges.a)
     none = _FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
                        np.zeros(0, bool), np.zeros(0, np.int64))
@@ -375,6 +375,16 @@ def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single,
     key = np.ravel_multi_index(face_node.T, samples).astype(np.int64) * 3 + d
     unique, first_row = np.unique(key[ok], return_index=True)
     picked = np.flatnonzero(ok)[first_row]
+    if distance is not None:  # one end's gradient mixes two faces': follow the other's line
+        one = np.flatnonzero(mixed[first[picked]] != mixed[second[picked]])
+        if len(one):
+            rows_ = picked[one]
+            use_a = ~mixed[first[rows_]]
+            start = np.where(use_a[:, None], pa[rows_], pb[rows_])
+            normal = np.where(use_a[:, None], na[rows_], nb[rows_])
+            towards = np.where(use_a[:, None], pb[rows_], pa[rows_]) - start
+            y[rows_] = _kink_along(start, normal, towards, distance,
+                                   lambda q: _face_to_brick(q, face_node[rows_], d[rows_]))
     y = _onto_surface(surface, (pa[picked] + pb[picked]) / 2, y[picked],
                       lambda q: _face_to_brick(q, face_node[picked], d[picked]),
                       lambda b: _brick_to_face(b, face_node[picked], d[picked]), d[picked])
@@ -391,6 +401,25 @@ def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single,
     on_seam = (face_node[picked, d[picked]] == 0) | (face_node[picked, d[picked]] == cells[d[picked]])
     holders = np.unique(edges.slot[ok])  # both sides' half-edges
     return _FacePoints(edge, position, unique, on_seam, holders)
+
+
+def _kink_along(start, normal, towards, distance, to_brick, steps=24):
+    """Where the surface leaves the tangent line at `start` (face coordinates), walking
+    into the face on the side of `towards`: bisection on "still on the surface"."""
+    direction = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
+    direction *= np.where(np.sum(direction * towards, axis=1) < 0, -1.0, 1.0)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(direction > 0, (1 - INSIDE - start) / direction,
+                        np.where(direction < 0, (INSIDE - start) / direction, np.inf))
+    lo, hi = np.zeros(len(start)), np.maximum(np.min(room, axis=1), 0.0)
+    on = lambda s_: distance(to_brick(start + s_[:, None] * direction)) <= OFF_SURFACE / 4  # noqa: E731
+    leaves = ~on(hi)
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        stays = on(mid)
+        lo, hi = np.where(stays, mid, lo), np.where(stays, hi, mid)
+    point = start + np.where(leaves, lo, hi)[:, None] * direction
+    return np.clip(point, INSIDE, 1 - INSIDE)
 
 
 def _face_to_brick(q, face_node, d):
