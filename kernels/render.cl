@@ -6,7 +6,7 @@
 // generated scene_far exists (a scene with displacements), scene_far / L_far,
 // a lower bound of f that skips the noise (codegen.generate_far).  Far from the
 // displaced surface only scene_far is evaluated.  Steps are over-relaxed
-// (step_after) and checked: a step is kept only where the new ball reaches back
+// (keep_sample, next_omega) and checked: a step is kept only where the new ball reaches back
 // to the last one, so that every point passed lies in some free ball.
 //
 // One work-item traces a 4 x 4 tile of pixels as one packet of LANES = 16 rays:
@@ -95,22 +95,14 @@ inline void clip_to_box(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1
     *t1 = far;
 }
 
-// A lower bound of the free radius from scene_far, or -1 where there is none.
-inline vreal far_radius(v3 p, __global const real *F, __global const real *S) {
-#ifdef SCENE_HAS_FAR
-    return scene_far(p.x, p.y, p.z, F) * S[S_INV_L_FAR];
-#else
-    return (vreal)-1;
-#endif
-}
-
 // The free radius r at a sample: scene_far's where it is large enough (then *dist,
 // the SDF, is not evaluated: *evaluated is 0), else the larger of it and f / L
 // (both are free balls).  `force` lanes always evaluate the SDF.
 inline vreal free_radius(v3 p, vreal tol, vmask active, vmask force, __global const real *P,
                          __global const real *F, __global const real *S, vreal *dist,
                          vmask *evaluated) {
-    vreal r = far_radius(p, F, S);
+#ifdef SCENE_HAS_FAR
+    vreal r = scene_far(p.x, p.y, p.z, F) * S[S_INV_L_FAR];
     vmask need = active & (force | (r < fmax((vreal)S[S_NEAR], tol)));
     *evaluated = (vmask)0;
     if (any(need)) {  // the SDF for all lanes: one SIMD evaluation costs the same
@@ -119,6 +111,11 @@ inline vreal free_radius(v3 p, vreal tol, vmask active, vmask force, __global co
         r = fmax(r, *dist * S[S_INV_L]);
     }
     return r;
+#else
+    *dist = sdf_at(p, P);
+    *evaluated = active;
+    return *dist * S[S_INV_L];
+#endif
 }
 
 // Over-relaxation (Keinert et al. 2014, "Enhanced sphere tracing"), checked.  The
@@ -295,7 +292,12 @@ inline v3 surface_normal(v3 p, vreal h, __global const real *P) {
 // 1 where the light is seen from p, 0 where the solid blocks it.  Soft shadows
 // darken by the closest approach of the shadow ray at distance t, in free radii r
 // (h / L where only scene_sdf is evaluated): min(k r / t).  They sample every
-// step (omega = 1); hard shadows step as the primary rays do.
+// step (omega = 1); hard shadows step as the primary rays do.  A shadow ray is
+// blocked where it comes within seen_tol of a surface, the lit point's own hit
+// tolerance (what a pixel there resolves; a ray that creeps along a crevice stops
+// early instead of taking hundreds of tiny steps), but never by less than half
+// the SDF where it starts: a surface whose gradient is below 1 would otherwise
+// shadow itself, the start being 2 tolerances off it along the normal.
 inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, vreal seen_tol,
                               __global const real *P, __global const real *F,
                               __global const real *S, const int soft, int max_steps) {
@@ -312,7 +314,12 @@ inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, vreal seen_tol,
         vreal tol = fmax(hit_tolerance(t, S), seen_tol);
         vreal h = 0;
         vmask evaluated;
-        vreal r = free_radius(v3fma(l, t, p), tol, active, (vmask)0, P, F, S, &h, &evaluated);
+        vreal r = free_radius(v3fma(l, t, p), tol, active, i == 0 ? active : (vmask)0, P, F, S,
+                               &h, &evaluated);
+        if (i == 0) {  // never blocked by the surface the ray leaves: half its value here at most
+            seen_tol = fmin(seen_tol, 0.5f * h);
+            tol = fmax(hit_tolerance(t, S), seen_tol);
+        }
         vmask kept = active & keep_sample(t, r, t_base, r_base, omega);
         vmask blocked = kept & evaluated & (h < tol);
         lit = where(blocked, (vreal)0, lit);
@@ -401,19 +408,23 @@ inline vreal srgb_encode(vreal c) {
     return where(c <= 0.0031308f, 12.92f * c, 1.055f * pow(c, (vreal)(1 / 2.4f)) - 0.055f);
 }
 
+// The unit direction of the camera ray through pixel-space position (px, py).
+inline v3 ray_direction(vreal px, vreal py, __global const real *S, __global const int *I) {
+    vreal ndc_x = 2 * px / I[I_WIDTH] - 1;
+    vreal ndc_y = 1 - 2 * py / I[I_HEIGHT];
+    return v3normalize(v3add(v3load(S + S_FORWARD), v3add(v3scale(v3load(S + S_RIGHT), ndc_x),
+                                                          v3scale(v3load(S + S_UP), ndc_y))));
+}
+
 // The primary ray through pixel-space position (px, py) and its reflections.
 // Returns the linear colour; the first hit's distance, normal and status go to
-// *t_hit, *normal and *status.
-inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
-                   __global const real *F, __global const real *S, __global const int *I, __global const real *lights,
-                   vreal *t_hit, v3 *normal, int16 *status) {
-    real w = I[I_WIDTH], h = I[I_HEIGHT];
-    vreal ndc_x = 2 * px / w - 1;
-    vreal ndc_y = 1 - 2 * py / h;
+// *t_hit, *normal and *status.  The primary ray starts no nearer than t_free
+// (cone_march: the tile's rays are free of surface up to there).
+inline v3 radiance(vreal px, vreal py, vmask live, real t_free, __global const real *P,
+                   __global const real *F, __global const real *S, __global const int *I,
+                   __global const real *lights, vreal *t_hit, v3 *normal, int16 *status) {
     v3 o = v3load(S + S_ORIGIN);
-    v3 d = v3normalize(v3add(v3load(S + S_FORWARD),
-                             v3add(v3scale(v3load(S + S_RIGHT), ndc_x),
-                                   v3scale(v3load(S + S_UP), ndc_y))));
+    v3 d = ray_direction(px, py, S, I);
     v3 background = v3load(S + S_BACKGROUND);
     v3 colour = v3make(0, 0, 0);
     vreal weight = 1;
@@ -422,6 +433,7 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
     for (int bounce = 0; bounce <= bounces; bounce++) {
         vreal t0, t1;
         clip_to_box(o, d, S, &t0, &t1);
+        if (bounce == 0) t0 = fmax(t0, (vreal)t_free);
         vmask hit, stuck, inside = (vmask)0;
         march_end end = trace(o, d, t0, t1, live, bounce == 0, P, F, S, I[I_MAX_STEPS], &hit, &stuck,
                               &inside);
@@ -455,8 +467,9 @@ inline v3 radiance(vreal px, vreal py, vmask live, __global const real *P,
 __kernel void render(__global uchar *rgb, __global float *depth, __global float *normals,
                      __global uchar *status, __global const real *P, __global const real *S,
                      __global const int *I, __global const real *lights,
-                     __global const real *F) {
+                     __global const real *F, __global const float *t_free) {
     int width = I[I_WIDTH], height = I[I_HEIGHT], n = I[I_SUPERSAMPLE];
+    real t_tile = t_free[get_global_id(1) * ((width + 3) / 4) + get_global_id(0)];
     int16 col = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
     int16 row = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
     vmask live = (col < width) & (row < height);
@@ -475,7 +488,7 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
         vreal sample_t;
         v3 sample_n;
         int16 sample_st;
-        v3 c = radiance(x + ox, y + oy, live, P, F, S, I, lights, &sample_t, &sample_n, &sample_st);
+        v3 c = radiance(x + ox, y + oy, live, t_tile, P, F, S, I, lights, &sample_t, &sample_n, &sample_st);
         if (s >= 0) sum = v3add(sum, c);
         if (s < 0 || (n % 2 == 1 && s == (n * n) / 2)) {
             t = sample_t;
@@ -509,5 +522,53 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
         rgb[3 * px + 1] = convert_uchar_sat_rte(lanes_g[l] * 255);
         rgb[3 * px + 2] = convert_uchar_sat_rte(lanes_b[l] * 255);
         status[px] = (uchar)lanes_st[l];
+    }
+}
+
+// -- cone marching: a tile's rays share their first, empty steps ------------------------
+#define CONE_STEPS 64
+
+// One lane per 4 x 4 tile of pixels (a work-item: 4 x 4 tiles).  Every ray of the
+// tile (every sub-pixel too) leaves the camera o within angle of the tile's centre
+// ray c: at the same distance t its point is within t k of c(t), k the largest
+// |d_corner - d_centre| (the chord between unit directions, padded).  A free ball
+// of radius r around c(t) then holds a free ball of radius rho = r - t k around each
+// ray's point at t, so stepping t by rho leaves every ray of the tile free of surface
+// up to t.  The march starts at the camera (the rays may enter the scene's box
+// before the centre ray does) and stops where the cone is too wide for the ball
+// (rho < r / 4); t_free[tile] is where it stopped, 0 where it began inside the solid.
+__kernel void cone_march(__global float *t_free, __global const real *P,
+                         __global const real *F, __global const real *S,
+                         __global const int *I) {
+    int tiles_x = (I[I_WIDTH] + 3) / 4, tiles_y = (I[I_HEIGHT] + 3) / 4;
+    int16 tx = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
+    int16 ty = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
+    vmask live = (tx < tiles_x) & (ty < tiles_y);
+    vreal x0 = convert_vreal(tx * 4), y0 = convert_vreal(ty * 4);
+    v3 o = v3load(S + S_ORIGIN);
+    v3 c = ray_direction(x0 + 2, y0 + 2, S, I);
+    vreal k = 0;
+    for (int corner = 0; corner < 4; corner++) {
+        v3 e = v3sub(ray_direction(x0 + 4 * (corner & 1), y0 + 4 * (corner >> 1), S, I), c);
+        k = fmax(k, sqrt(v3dot(e, e)));
+    }
+    k = k * 1.02f + 1e-6f;  // the largest chord lies at a corner of the tile, to rounding
+    vreal t = 0, t_end = S[S_MAX_DIST];
+    vmask active = live;
+    for (int i = 0; i < CONE_STEPS && any(active); i++) {
+        vreal dist = 0;
+        vmask evaluated;
+        vreal r = free_radius(v3fma(c, t, o), (vreal)0, active, (vmask)0, P, F, S, &dist,
+                              &evaluated);
+        vreal rho = r - t * k;
+        active &= rho >= 0.25f * r & r > 0;
+        t = where(active, t + rho, t);
+        active &= t < t_end;
+    }
+    float lanes_t[LANES];
+    vstore16(convert_float16(fmin(t, t_end)), 0, lanes_t);
+    for (int l = 0; l < LANES; l++) {
+        int x = get_global_id(0) * 4 + (l & 3), y = get_global_id(1) * 4 + (l >> 2);
+        if (x < tiles_x && y < tiles_y) t_free[y * tiles_x + x] = lanes_t[l];
     }
 }

@@ -6,8 +6,17 @@
                     settings=RenderSettings(shadows="soft", ao=True))
     write_png("menger.png", result.rgb)
 
-The tracer (kernels/render.cl) steps each ray by d / L with the scene's
-Lipschitz bound L, so a shape with L > 1 (fBM, warps) is never stepped through.
+The tracer (kernels/render.cl) steps each ray by a free radius: at least d / L
+with the scene's Lipschitz bound L, so a shape with L > 1 (fBM, warps) is never
+stepped through.  Three things make the steps longer without giving that up:
+far from a displaced surface the ray steps by the scene's stand-in without its
+noise (codegen.generate_far: the base's distance minus the noise's amplitude, with
+the base's L, 1 against the rock's 10); steps are over-relaxed and each is checked
+(its free ball must reach back to the last one, else the ray goes back); and the
+primary rays of a 4 x 4 tile start where a cone around them found no surface
+(cone_march).  Shadow rays step in the same way, and a shadow ray is blocked where
+it comes within the lit point's own hit tolerance of a surface.
+`Renderer(..., stepping="lipschitz")` is the plain d / L tracer, for comparison.
 A ray is a hit when d < max(hit_tolerance * t, MIN_TOLERANCE) at distance t;
 rays that use up `max_steps` are counted apart from rays that miss.  Each hit
 is then moved onto f = 0 by a few more SDF evaluations (bracketing the first
@@ -49,7 +58,7 @@ MIN_TOLERANCE_SCALE = 1e-5  # the absolute hit tolerance near the camera, times 
 TILE = 4                    # a work-item traces a TILE x TILE block of pixels (16 lanes)
 MAX_LIGHTS = 16
 STEPPING = ("bounds", "lipschitz")
-# The largest over-relaxation of a step (kernels/render.cl: step_after).  Each step is
+# The largest over-relaxation of a step (kernels/render.cl: next_omega).  Each step is
 # checked, and omega follows the measured slope, so this only caps it.
 MAX_RELAX = 1.9
 PROBE_CELLS = 32            # the default camera probes the SDF on 32^3 points to frame the solid
@@ -388,6 +397,7 @@ class Renderer:
             raise UsageError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
         self.root = root
         self.stepping = stepping
+        self.lipschitz = float(root.lipschitz())
         self.runtime = runtime or default_runtime()
         generated = generate(root)
         self.far = generate_far(root) if stepping == "bounds" else None
@@ -400,12 +410,17 @@ class Renderer:
         self.program = self.runtime.build("\n".join(parts))
         cl = self.runtime.cl
         self._kernel = cl.Kernel(self.program, "render")  # fetched once: attribute access rebuilds it
+        self._cone = cl.Kernel(self.program, "cone_march") if stepping == "bounds" else None
         self._params = self._input(generated.params.astype(np.float32))
         far_params = self.far.params if self.far is not None else np.zeros(1)
         self._far_params = self._input(far_params.astype(np.float32))
-        # Over-relaxation cap: 1 means none (the old tracer).
-        self.relax = MAX_RELAX if stepping == "bounds" else 1.0
-        self.lipschitz = float(root.lipschitz())
+        # Over-relaxed steps and cones pay where L > 1 or the distance is an estimate (the
+        # rock: 2.5x with the stand-in; the Mandelbulb: 1.4x).  A bound with L = 1 (the
+        # sponge) falls at slope ~1 toward its surfaces, where no step can be over-relaxed,
+        # and its first steps are long already: there both only cost (3-8% measured).
+        eager = stepping == "bounds" and (self.lipschitz > 1 or not root.lipschitz_is_bound())
+        self.relax = MAX_RELAX if eager else 1.0  # the cap of omega; 1: no over-relaxation
+        self.cones = eager  # primary rays start where their 4 x 4 tile's cone found no surface
         # Hits move onto f = 0 where f is a distance bound; a distance estimate's zero
         # set lies deep inside the shell it is drawn at (kernels/render.cl: refine_hit).
         self.refine = root.lipschitz_is_bound()
@@ -442,11 +457,38 @@ class Renderer:
         names = ("rgb", "depth", "normals", "status")
         bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]
         inputs = [self._input(s), self._input(i), self._input(lights)]
-        self._kernel.set_args(*bufs[:4], self._params, *inputs, self._far_params)
+        t_free = self._cone_march(inputs, global_size)
+        self._kernel.set_args(*bufs[:4], self._params, *inputs, self._far_params, t_free)
         launch(queue, self._kernel, global_size)  # small work-groups: runtime.local_size
         for n, b in zip(names, bufs):
             cl.enqueue_copy(queue, out[n], b)
         queue.finish()
+
+    def _cone_march(self, inputs, global_size):
+        """A device buffer of float32 per tile: how far its rays are free of surface
+        (kernels/render.cl: cone_march); zeros without cones."""
+        cl, queue = self.runtime.cl, self.runtime.queue
+        tiles = global_size[0] * global_size[1]
+        t_free = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, 4 * tiles)
+        if self.cones and self._cone is not None:  # one lane per tile: work-items of 4 x 4 tiles
+            self._cone.set_args(t_free, self._params, self._far_params, inputs[0], inputs[1])
+            launch(queue, self._cone, (-(-global_size[0] // TILE), -(-global_size[1] // TILE)))
+        else:
+            cl.enqueue_fill_buffer(queue, t_free, np.float32(0), 0, 4 * tiles)
+        return t_free
+
+    def cone_starts(self, camera: Camera, settings: RenderSettings | None = None) -> np.ndarray:
+        """(ceil(H / 4), ceil(W / 4)) float32: where the primary rays of each 4 x 4 tile
+        of pixels start, every one of them free of surface before it (for tests)."""
+        settings = settings or RenderSettings()
+        tolerance = settings.hit_tolerance or default_tolerance(camera, settings.supersample)
+        s, i, lights = self._pack(camera, settings, tolerance)
+        size = (-(-camera.width // TILE), -(-camera.height // TILE))
+        inputs = [self._input(s), self._input(i)]
+        out = np.empty((size[1], size[0]), np.float32)
+        self.runtime.cl.enqueue_copy(self.runtime.queue, out, self._cone_march(inputs, size))
+        self.runtime.queue.finish()
+        return out
 
     def _pack(self, camera: Camera, st: RenderSettings, tolerance: float):
         """The settings in the order kernels/render.cl reads them (S_*, I_*, lights)."""
