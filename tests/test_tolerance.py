@@ -14,19 +14,19 @@ from sdfmesh.pipeline import mesh_scene, parse_tolerance
 from sdfmesh.scene import load_scene
 from sdfmesh.validate import check_mesh
 
-from truth import menger_occupancy, menger_signed_distance, point_triangle_distance, solid_genus
+from truth import menger_occupancy, menger_signed_distance, solid_genus
 
 pytestmark = pytest.mark.device
 
 
-def _distance_to_mesh(points, verts, faces, chunk=256):
-    """Exact distance from points to a (small) mesh, by brute force over all triangles."""
-    v = verts.astype(np.float64)
-    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    best = np.full(len(points), np.inf)
-    for t in range(len(faces)):
-        best = np.minimum(best, point_triangle_distance(points, a[t], b[t], c[t]))
-    return best
+def _distance_to_mesh(points, verts, faces):
+    """Exact distance from points to a mesh: VTK's cell locator (no code of sdfmesh's)."""
+    import pyvista as pv
+
+    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
+    mesh = pv.PolyData(np.asarray(verts, np.float64), cells)
+    cloud = pv.PolyData(np.asarray(points, np.float64)).compute_implicit_distance(mesh)
+    return np.abs(np.asarray(cloud["implicit_distance"]))
 
 
 def test_flat_sponge_collapses_and_keeps_its_genus():
@@ -60,8 +60,8 @@ def test_every_example_keeps_its_topology_and_the_bound(example, resolution):
     # on a sample of points (exact point-to-triangle distances).
     h = result.report["voxel_size"]
     rng = np.random.default_rng(1)
-    forth = sample_faces(result.vertices, result.faces, 300, seed=2)
-    back = plain.vertices[rng.choice(len(plain.vertices), 300, replace=False)].astype(np.float64)
+    forth = sample_faces(result.vertices, result.faces, 3000, seed=2)
+    back = plain.vertices[rng.choice(len(plain.vertices), 3000, replace=False)].astype(np.float64)
     assert _distance_to_mesh(forth, plain.vertices, plain.faces).max() <= 0.25 * h * 1.001
     assert _distance_to_mesh(back, result.vertices, result.faces).max() <= 0.25 * h * 1.001
 
