@@ -483,7 +483,8 @@ def _single_across(across, cells, signs, single, ids) -> np.ndarray:
 def _feature_cells(edges: _HalfEdges, normals, m) -> np.ndarray:
     """Cells (slots) whose crossings' gradients spread: one far from their mean."""
     n = normals[edges.a]
-    mean = np.stack([np.bincount(edges.slot, weights=n[:, i], minlength=m) for i in range(3)], 1)
+    mean = np.stack([np.bincount(edges.slot, weights=n[:, i], minlength=m) for i in range(3)],
+                    1).astype(np.float64)  # (bincount of nothing is integer)
     mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-30)[:, None]
     spread = np.ones(m)
     np.minimum.at(spread, edges.slot, np.sum(n * mean[edges.slot], axis=1))

@@ -265,3 +265,13 @@ def test_sierpinski_pieces_stay_apart_and_on_their_faces():
     vertex_error = np.abs(exact(result.vertices.astype(np.float64))) / h
     assert np.quantile(vertex_error, 0.999) < 0.02
     assert _errors(result, exact).max() < _errors(plain, exact).max()
+
+
+def test_bricks_with_nothing_bent():
+    """Small bricks: many hold only flat pieces of the box's faces (no cell is looked at)."""
+    result = mesh_scene(n.Box(size=(1.0, 0.7, 0.8)), resolution=24, sharp=True, brick=8)
+    assert result.check.manifold and result.check.genus == 0
+    assert result.check.volume == pytest.approx(0.56, rel=1e-5)
+    plain_sphere = mesh_scene(n.Sphere(radius=1.0), resolution=64, brick=16)
+    sphere = mesh_scene(n.Sphere(radius=1.0), resolution=64, sharp=True, brick=16)
+    assert sphere.report["sharp"]["fan_cells"] == 0 and len(sphere.faces) == len(plain_sphere.faces)
