@@ -1,0 +1,1099 @@
+"""Simplify a triangle mesh within a stated distance, keeping its topology exactly.
+
+The engine merges flat regions: adjacent triangles that lie on one plane (within
+the tolerance) become one region; each region's boundary loops, with the
+vertices that only continue a straight feature line dropped, are triangulated
+again (manifold3d's triangulator).  No vertex ever moves: the output's vertices
+are a subset of the input's, so locked vertices (a brick's seam) stay exactly
+where they were and `source_vertex` maps every output vertex to its input.
+
+Why this keeps topology: a region is a connected piece of surface that is a
+graph over its plane, so it is a disk with holes; it is replaced by a
+triangulation of the same boundary loops (the same disk with holes), and every
+loop vertex that is dropped is dropped from both regions that share it.  Where
+that argument would break, faces are set aside (kept as they are) and only the
+regions they were in are formed again: the faces at a vertex where a region's
+outline touches itself, or at a locked vertex inside it; the faces of a region
+that lie too far from its plane or turn away from it.  A region whose new
+triangles fail (wrong count, a flat triangle that cannot be flipped away, or
+output edges that do not pair up with their reverses: checked for every pass)
+keeps all its faces.
+
+Speed: half-edge pairing sorts the keys with their index packed into the low
+bits (a plain sort, several times faster than argsort); faces on one plane are
+joined by comparing rounded plane keys (two integers per face), and only the
+remaining edges are tested one by one.  Slivers (faces thinner than the
+tolerance, common along a sharp mesher's edges) that join nothing otherwise
+join the one neighbour whose plane they lie on.
+
+The bound: every region lies within `dev` of its plane and its boundary chains
+move by at most `chain` (the largest distance of a dropped vertex to the segment
+that replaces it; a chain may use what both its regions leave), so each output
+face lies within 2 dev + chain of the input and the input within that of the
+output.  Each output face carries that bound
+plus the bound the input face already carried (`face_error`), so passes compose
+by the triangle inequality: give the next pass the faces' errors and the same
+tolerance, and the total stays below it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Two faces are only joined when their normals agree this well; the region's
+# plane fit (below) is what bounds the error, this only keeps regions from
+# folding over.
+MIN_NORMAL_DOT = 0.5
+
+
+@dataclass
+class Simplified:
+    """The simplified mesh.
+
+    vertices (V', 3), faces (F', 3): the mesh; every vertex is an input vertex.
+    source_vertex (V',): the input index of each output vertex.
+    face_error (F',): a bound on the distance between each output face and the
+        input surface it replaces (including the input faces' own bounds).
+    info: counts and the overall bound ("error_bound").
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    source_vertex: np.ndarray
+    face_error: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+# Rounds of farthest-vertex chain splitting before every vertex still too far
+# from its chain is kept at once (see _keep_vertices).
+GREEDY_AFTER = 8
+
+# The share of the tolerance the flat-region pass may use.  Exactly flat faces
+# (sharp-feature or voxel meshes: flat to float32 rounding) need almost none of
+# it; whatever it leaves goes to the curved pass.
+FLAT_SHARE = 0.1
+
+
+def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
+             curved: bool = False, flat_tolerance: float | None = None) -> Simplified:
+    """Simplify a closed (or locked-boundary) oriented manifold mesh within `tolerance`.
+
+    vertices (V, 3) float, faces (F, 3) int, counter-clockwise seen from outside.
+    locked (V,) bool: vertices that must be kept (with every edge between two of
+        them on the mesh boundary).  Vertices on the boundary of an open mesh are
+        always kept, locked or not.
+    face_error (F,) float: the distance bound each input face already carries
+        (from an earlier pass); the output's bound includes it.
+    curved: after merging flat regions, let manifold3d's simplifier (edge
+        collapse within the tolerance left) reduce curved parts too.  It runs
+        only on a closed mesh with nothing locked, and its result is kept only
+        if the genus and the number of parts, counted here, are unchanged and no
+        triangle has zero area.  Off by default: its distance is NOT a proven
+        bound (measured: 0.066 against simplify(0.03) on the rock, 0.0113
+        against 0.01 on a torus), so error_bound is then only its promise.
+    flat_tolerance: the total error a merged flat region may reach (including
+        its faces' face_error); default FLAT_SHARE * tolerance, or the whole
+        tolerance when curved is False and nothing later will use the rest.
+        Use the same value for every pass of a brick-then-whole pipeline.
+    """
+    verts, tris, locked, face_error = _check_arguments(vertices, faces, tolerance, locked,
+                                                        face_error)
+    if flat_tolerance is None:
+        flat_tolerance = tolerance * (FLAT_SHARE if curved else 1.0)
+    # Work on the vertices the faces use (a brick's faces may index a whole
+    # mesh's vertex array), so that every key and per-vertex array stays small.
+    used = np.zeros(len(verts), bool)
+    used[tris.ravel()] = True
+    source = None
+    if not used.all():
+        source = np.flatnonzero(used)
+        renumber = np.cumsum(used) - 1
+        verts, tris, locked = verts[source], np.take(renumber, tris), locked[source]
+    flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error)
+    if source is not None:
+        flat.faces = np.take(source, flat.faces)
+    out = _compact(vertices, flat.faces, flat.face_error)
+    out.info.update(flat.info, input_triangles=int(len(tris)), tolerance=float(tolerance),
+                    flat_triangles=int(len(out.faces)))
+    if curved:
+        out = _curved_pass(vertices, out, tolerance, bool(locked.any()))
+    out.info["output_triangles"] = int(len(out.faces))
+    out.info["error_bound"] = float(out.face_error.max(initial=0.0))
+    return out
+
+
+def _merge_flat(verts, tris, tolerance, locked, face_error) -> "_PassResult":
+    """The flat-region pass, repeated until no region it tries turns out unsuitable.
+
+    Everything that does not depend on which faces are set aside (topology,
+    face geometry, which neighbours are flat enough to join) is computed once;
+    a repeated attempt only redoes the regions.
+    """
+    if len(tris) == 0:
+        return _PassResult(tris, face_error, np.empty(0, np.int64), {"attempts": 0})
+    topo = _Topology(tris, len(verts))
+    geometry = _FaceGeometry(verts, tris)
+    keep_faces = (geometry.area <= 0) | (face_error > tolerance)  # nothing to spare there
+    locked = locked | topo.boundary_vertex
+    # Half the budget for the chains, the rest (over two) for the planes; what
+    # earlier passes used is taken off first.
+    chain_tol = max(tolerance - float(face_error.max(initial=0.0)), 0.0) / 2.0
+    joinable = _joinable_pairs(topo, geometry, tolerance, chain_tol, face_error)
+    attempt = 0
+    while True:  # each failed attempt keeps more faces as they are, so this ends
+        attempt += 1
+        result = _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol,
+                             locked, face_error, keep_faces)
+        if not result.failed_faces.size:
+            break
+        if keep_faces[result.failed_faces].all():
+            raise RuntimeError("simplify: a failed region was not set aside (a bug)")
+        keep_faces[result.failed_faces] = True
+    result.info["attempts"] = attempt
+    return result
+
+
+def _curved_pass(vertices, flat: "Simplified", tolerance, any_locked) -> "Simplified":
+    """manifold3d's simplifier on what the flat pass left, if it keeps the topology."""
+    budget = tolerance - float(flat.face_error.max(initial=0.0))
+    why = ("locked vertices" if any_locked else "no tolerance left" if budget <= 0
+           else "the mesh is not closed" if not _is_closed(flat.faces, len(flat.vertices))
+           else None)
+    if why:
+        flat.info["curved_pass"] = f"skipped: {why}"
+        return flat
+    import manifold3d
+
+    n = len(flat.vertices)
+    positions = np.ascontiguousarray(flat.vertices, dtype=np.float32)
+    mesh = manifold3d.Mesh(vert_properties=positions, tri_verts=flat.faces.astype(np.uint32))
+    solid = manifold3d.Manifold(mesh)
+    if solid.status() != manifold3d.Error.NoError or solid.num_tri() != len(flat.faces):
+        flat.info["curved_pass"] = f"skipped: manifold3d rejects the mesh ({solid.status()})"
+        return flat
+    result = solid.simplify(budget).to_mesh()
+    # Its vertices are a subset of ours, bit for bit: find each one by its position.
+    index = _find_positions(positions, np.asarray(result.vert_properties)[:, :3])
+    if index is None:
+        flat.info["curved_pass"] = "rejected: manifold3d moved or invented vertices"
+        return flat
+    faces = index[np.asarray(result.tri_verts, dtype=np.int64)]
+    problem = _topology_changed(flat.faces, faces, n, flat.vertices)
+    if problem:
+        flat.info["curved_pass"] = f"rejected: {problem}"
+        return flat
+    error = np.full(len(faces), flat.face_error.max(initial=0.0) + budget)
+    out = _compact(flat.vertices, faces, error)
+    out.source_vertex = flat.source_vertex[out.source_vertex]
+    out.info = dict(flat.info, curved_pass=f"manifold3d simplify({budget:.6g})")
+    return out
+
+
+def _find_positions(positions, wanted):
+    """Index into positions (float32, distinct rows) of each row of wanted, or None."""
+    wanted = np.ascontiguousarray(wanted, dtype=np.float32)
+    key = positions.view(np.dtype((np.void, 12))).ravel()
+    want = wanted.view(np.dtype((np.void, 12))).ravel()
+    order = np.argsort(key)
+    found = np.minimum(np.searchsorted(key[order], want), len(order) - 1)
+    index = order[found]
+    return index if np.array_equal(key[index], want) else None
+
+
+def _is_closed(faces, n_vertices):
+    try:
+        twin = _twins(faces.ravel().astype(np.int64),
+                      faces[:, [1, 2, 0]].ravel().astype(np.int64), n_vertices)
+    except ValueError:
+        return False
+    return bool(np.all(twin >= 0))
+
+
+def _topology_changed(before, after, n_vertices, vertices):
+    """Why `after` is not the same closed surface type as `before`, or None."""
+    if not _is_closed(after, n_vertices):
+        return "not a closed oriented manifold"
+    if _euler_and_parts(before, n_vertices) != _euler_and_parts(after, n_vertices):
+        return "the genus or the number of parts changed"
+    verts = np.asarray(vertices, np.float64)
+    if np.any(_FaceGeometry(verts, after.astype(np.int64)).area <= 0):
+        return "zero-area triangles"
+    return None
+
+
+def _euler_and_parts(faces, n_vertices):
+    """(Euler characteristic, parts) of a closed mesh, counted from its faces."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    used = np.unique(faces)
+    a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
+    graph = sparse.csr_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n_vertices,) * 2)
+    parts = connected_components(graph, directed=False)[0] - (n_vertices - len(used))
+    return len(used) - len(a) // 2 + len(faces), int(parts)
+
+
+def _check_arguments(vertices, faces, tolerance, locked, face_error):
+    verts = np.asarray(vertices, dtype=np.float64)
+    tris = np.asarray(faces)
+    if verts.ndim != 2 or verts.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {verts.shape}")
+    if tris.ndim != 2 or tris.shape[1] != 3 or (tris.size and not np.issubdtype(tris.dtype,
+                                                                                np.integer)):
+        raise ValueError(f"faces must be integers of shape (F, 3), got {tris.dtype} {tris.shape}")
+    tris = tris.astype(np.int64)
+    if tris.size and (tris.min() < 0 or tris.max() >= len(verts)):
+        raise ValueError("faces refer to vertices that do not exist")
+    if not np.isfinite(tolerance) or tolerance < 0:
+        raise ValueError(f"tolerance must be a finite distance >= 0, got {tolerance}")
+    locked = (np.zeros(len(verts), bool) if locked is None
+              else np.asarray(locked, dtype=bool).copy())
+    if locked.shape != (len(verts),):
+        raise ValueError(f"locked must have shape ({len(verts)},), got {locked.shape}")
+    face_error = (np.zeros(len(tris)) if face_error is None
+                  else np.asarray(face_error, dtype=np.float64))
+    if face_error.shape != (len(tris),):
+        raise ValueError(f"face_error must have shape ({len(tris)},), got {face_error.shape}")
+    return verts, tris, locked, face_error
+
+
+def _sort_with_order(key):
+    """(sorted key, order) of a non-negative int64 key.
+
+    A sort of the key with the index packed into its low bits is several times
+    faster than argsort; keys too large for that fall back to argsort.
+    """
+    m = len(key)
+    bits = max(int(m - 1).bit_length(), 1)
+    if m and int(key.max()) < (1 << (62 - bits)):
+        packed = key << bits
+        packed |= np.arange(m, dtype=np.int64)
+        packed.sort()
+        return packed >> bits, packed & ((1 << bits) - 1)
+    order = np.argsort(key, kind="stable")
+    return key[order], order
+
+
+class _Topology:
+    """Half-edges (3 f + corner, from corner to the next one), their twins and pairs."""
+
+    def __init__(self, tris: np.ndarray, n_vertices: int):
+        self.start = tris.ravel()
+        self.end = tris[:, [1, 2, 0]].ravel()
+        self.pair_a, self.pair_b = _pairs(self.start, self.end, n_vertices)
+        paired = np.zeros(len(self.start), bool)
+        paired[self.pair_a] = True
+        paired[self.pair_b] = True
+        self.pair_face_a, self.pair_face_b = self.pair_a // 3, self.pair_b // 3
+        self.open = np.flatnonzero(~paired)
+        self.boundary_vertex = np.zeros(n_vertices, bool)
+        self.boundary_vertex[self.start[self.open]] = True
+        self.boundary_vertex[self.end[self.open]] = True
+        self.used = np.zeros(n_vertices, bool)
+        self.used[self.start] = True
+
+
+def _pairs(start, end, n_vertices):
+    """The half-edges that are each other's twins, as two arrays.
+
+    An edge with more than two half-edges, or two that run the same way, is not
+    an oriented manifold edge: refuse it rather than simplify nonsense.
+    """
+    lo, hi = np.minimum(start, end), np.maximum(start, end)
+    lo *= np.int64(n_vertices)
+    lo += hi
+    sorted_key, order = _sort_with_order(lo)
+    same_next = sorted_key[1:] == sorted_key[:-1]
+    if np.any(same_next[1:] & same_next[:-1]):
+        raise ValueError("the mesh has edges shared by more than two triangles")
+    first = np.flatnonzero(same_next)
+    a, b = order[first], order[first + 1]
+    if np.any(start[a] == start[b]):
+        raise ValueError("the mesh is not consistently oriented")
+    return a, b
+
+
+def _twins(start, end, n_vertices):
+    """The opposite half-edge of each half-edge, -1 on the boundary."""
+    a, b = _pairs(start, end, n_vertices)
+    twin = np.full(len(start), -1, dtype=np.int64)
+    twin[a], twin[b] = b, a
+    return twin
+
+
+class _FaceGeometry:
+    """Per face, coordinate-major: corners (3 coords, 3 corners, F), cross, normal, area."""
+
+    def __init__(self, verts, tris):
+        columns = np.ascontiguousarray(verts.T)
+        corners = np.take(columns, np.ascontiguousarray(tris.T), axis=1)
+        e1 = corners[:, 1] - corners[:, 0]
+        e2 = corners[:, 2] - corners[:, 0]
+        cross = np.empty_like(e1)
+        cross[0] = e1[1] * e2[2] - e1[2] * e2[1]
+        cross[1] = e1[2] * e2[0] - e1[0] * e2[2]
+        cross[2] = e1[0] * e2[1] - e1[1] * e2[0]
+        double_area = np.sqrt(np.einsum("kf,kf->f", cross, cross))
+        self.area = 0.5 * double_area
+        self.normal = cross / np.where(double_area > 0, double_area, 1.0)
+        self.offset = np.einsum("kf,kf->f", self.normal, corners[:, 0])
+        self.cross = cross
+        self.corners = corners
+        self.columns = columns
+
+
+def _joinable_pairs(topo, geometry, tolerance, chain_tol, face_error):
+    """Faces (fa, fb) of the interior edges whose two faces may share a region.
+
+    The normals must agree (MIN_NORMAL_DOT) and the apex of each face must lie
+    near the other's plane: a cheap local test of flatness, so that a curved
+    surface does not become one huge region that the plane fit must then reject.
+
+    Most edges of a flat-dominated mesh join two faces of one plane; those are
+    found first by comparing rounded planes (two integers per face), which
+    bounds the apex distance without looking at the apexes; only the other
+    edges are tested one by one.
+    """
+    fa, fb = topo.pair_face_a, topo.pair_face_b
+    if np.ptp(face_error) == 0:
+        limit = (tolerance - float(face_error[0]) - chain_tol) / 2.0
+    else:
+        limit = (tolerance - np.maximum(face_error[fa], face_error[fb]) - chain_tol) / 2.0
+    keys = _plane_keys(geometry, float(np.min(limit)))
+    if keys is None:
+        return _tested_pairs(topo, geometry, np.arange(len(fa)), limit,
+                             np.zeros(len(geometry.area), bool))
+    direction, offset = keys
+    same = np.take(direction, fa) == np.take(direction, fb)
+    same &= np.take(offset, fa) == np.take(offset, fb)
+    rest = np.flatnonzero(~same)
+    in_region = np.zeros(len(geometry.area), bool)
+    in_region[fa[same]] = True
+    in_region[fb[same]] = True
+    ra, rb = _tested_pairs(topo, geometry, rest, limit if np.ndim(limit) == 0 else limit[rest],
+                           in_region)
+    return np.concatenate([fa[same], ra]), np.concatenate([fb[same], rb])
+
+
+def _plane_keys(geometry, limit):
+    """Two integers per face, equal for faces whose planes are close enough to join.
+
+    Each normal component is rounded to a multiple of dn, the plane's offset to
+    a multiple of dd.  Two faces with equal keys have normals within sqrt(3) dn
+    and offsets within dd, so a point p of one face lies within
+    sqrt(3) dn |p| + dd of the other's plane (plus rounding), which dn and dd
+    keep below limit / 2; their normals then also agree far better than
+    MIN_NORMAL_DOT.  None when limit leaves no room or the keys do not fit.
+    """
+    radius = float(np.abs(geometry.columns).max(initial=0.0)) * np.sqrt(3.0)
+    if not limit > 0 or radius == 0:
+        return None
+    dn = 2.0 ** np.floor(np.log2(limit / (4.0 * np.sqrt(3.0) * radius)))
+    dd = limit / 4.0
+    steps = int(np.ceil(1.0 / dn)) + 1  # rounded components lie in [-steps, steps]
+    bits = (2 * steps + 1).bit_length()
+    if 3 * bits > 62 or radius / dd > 2.0 ** 60:
+        return None
+    rounded = np.rint(geometry.normal / dn).astype(np.int64)
+    rounded += steps
+    direction = (rounded[0] << (2 * bits)) | (rounded[1] << bits) | rounded[2]
+    offset = np.rint(geometry.offset / dd).astype(np.int64)
+    flat = geometry.area <= 0  # no plane: give each its own key
+    direction[flat] = -1 - np.flatnonzero(flat)
+    return direction, offset
+
+
+def _tested_pairs(topo, geometry, pairs, limit, in_region):
+    """The joinable ones among the given pairs (indices into topo.pair_*), by the full test.
+
+    A sliver (a face whose apex lies within the limit of its long edge) has no
+    trustworthy normal; it cannot pass the two-way test with a big face at an
+    angle, yet lies on that face's plane.  A sliver that joins no neighbour
+    otherwise (by plane key, in_region, or by the full test) joins instead the
+    one neighbour whose
+    plane its apex lies near and whose normal it agrees with best (dot > 0):
+    one join each, so slivers never bridge two planes.  Its region then asks
+    it only to face the same way (geometry.sliver).
+    """
+    fa, fb = topo.pair_face_a[pairs], topo.pair_face_b[pairs]
+    normal_a = np.take(geometry.normal, fa, axis=1)
+    normal_b = np.take(geometry.normal, fb, axis=1)
+    dot = np.einsum("kp,kp->p", normal_a, normal_b)
+    columns = geometry.columns
+    apex_b = np.take(columns, topo.start[_previous(topo.pair_b[pairs])], axis=1)
+    near_a = np.abs(np.einsum("kp,kp->p", normal_a, apex_b) - geometry.offset[fa]) <= limit
+    apex_a = np.take(columns, topo.start[_previous(topo.pair_a[pairs])], axis=1)
+    near_b = np.abs(np.einsum("kp,kp->p", normal_b, apex_a) - geometry.offset[fb]) <= limit
+    ok = (dot >= MIN_NORMAL_DOT) & near_a & near_b
+    in_region = in_region.copy()
+    in_region[fa[ok]] = True
+    in_region[fb[ok]] = True
+    faces = np.unique(np.concatenate([fa[~ok], fb[~ok]]))
+    faces = faces[~in_region[faces]]
+    sliver = np.zeros(len(geometry.area), bool)
+    sliver[faces] = _is_sliver(geometry, faces, float(np.min(limit)))
+    sliver_a, sliver_b = sliver[fa], sliver[fb]
+    # Candidate joins of a sliver s into its neighbour o: (s, o, dot).
+    s_a = sliver_a & near_b & (dot > 0)  # a's apex near b's plane
+    s_b = sliver_b & near_a & (dot > 0)
+    child = np.concatenate([fa[s_a], fb[s_b]])
+    parent = np.concatenate([fb[s_a], fa[s_b]])
+    score = np.concatenate([dot[s_a], dot[s_b]])
+    order = np.lexsort((-score, child))
+    first = np.ones(len(order), bool)
+    first[1:] = child[order][1:] != child[order][:-1]
+    child, parent = child[order][first], parent[order][first]
+    geometry.sliver = np.zeros(len(geometry.area), bool)
+    geometry.sliver[child] = True
+    return np.concatenate([fa[ok], child]), np.concatenate([fb[ok], parent])
+
+
+def _is_sliver(geometry, faces, limit):
+    """Whether each face's height over its longest edge is within limit."""
+    corners = np.take(geometry.corners, faces, axis=-1)
+    longest = np.zeros(len(faces))
+    for i in range(3):
+        edge = corners[:, (i + 1) % 3] - corners[:, i]
+        np.maximum(longest, np.einsum("kf,kf->f", edge, edge), out=longest)
+    height = 2.0 * geometry.area[faces] / np.sqrt(np.where(longest > 0, longest, 1.0))
+    return (geometry.area[faces] > 0) & (height <= limit)
+
+
+@dataclass
+class _PassResult:
+    faces: np.ndarray
+    face_error: np.ndarray
+    failed_faces: np.ndarray
+    info: dict
+
+
+def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, locked,
+                face_error, keep_faces) -> _PassResult:
+    """One attempt: regions, their boundary chains, dropped vertices, new triangles.
+
+    Faces that make a region unsuitable (too far from its plane, or where its
+    boundary is pinched) are set aside and only the regions they were in are
+    formed again.
+    """
+    regions = _Regions(joinable, geometry, tolerance - chain_tol, face_error, keep_faces)
+    for _ in range(len(tris) + 1):  # each round sets at least one more face aside
+        if regions.bad_faces.size:
+            regions.set_aside(regions.bad_faces, keep_faces)
+            continue
+        boundary = _RegionBoundary(topo, regions, locked)
+        if not boundary.pinched_faces.size:
+            break
+        regions.set_aside(boundary.pinched_faces, keep_faces)
+    else:
+        raise RuntimeError("simplify: regions did not settle (a bug)")
+    # A chain may use what both its regions leave (at least chain_tol).
+    slack = tolerance - regions.in_error - 2.0 * np.maximum(regions.deviation, 0.0)
+    slack -= 4.0 * np.finfo(float).eps * tolerance  # so that the sums below stay <= tolerance
+    chain_limit = np.full(len(verts), np.inf)
+    np.minimum.at(chain_limit, boundary.start, slack[boundary.region_of])
+    kept, chain_dev, chains = _keep_vertices(verts, boundary, chain_limit)
+    loops = _Loops(boundary, chains)
+    new_faces, new_error, failed = _triangulate_regions(verts, tris, topo, regions, loops,
+                                                         chain_dev, face_error)
+    if failed.size:
+        return _PassResult(tris, face_error, failed, {})
+    info = {"regions": int(regions.merged.sum()),
+            "dropped_chain_vertices": int(np.count_nonzero(boundary.chain_vertex & ~kept)),
+            "error_bound": float(new_error.max(initial=0.0))}
+    return _PassResult(new_faces, new_error, np.empty(0, np.int64), info)
+
+
+def _components(n, a, b):
+    """Connected components of n nodes joined by the edges (a, b): (count, int64 labels)."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    graph = sparse.coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n)).tocsr()
+    count, label = connected_components(graph, directed=False)
+    return count, label.astype(np.int64)  # (int32 * int64 scalar stays int32 in NumPy 1)
+
+
+class _Regions:
+    """Connected sets of faces on one plane: label per face, plane and error per region.
+
+    A region may use in_error + 2 deviation <= budget (the tolerance less what
+    the chains are promised).
+    """
+
+    def __init__(self, joinable, geometry, budget, face_error, keep_faces):
+        a, b = joinable
+        if keep_faces.any():
+            free = ~(keep_faces[a] | keep_faces[b])
+            a, b = a[free], b[free]
+        self._joinable, self._geometry, self._face_error = joinable, geometry, face_error
+        self._budget = budget
+        n_faces = len(keep_faces)
+        self.count, self.label = _components(n_faces, a, b)
+        (self.size, self.normal, self.deviation, self.min_dot, self.in_error,
+         self.face_distance, self.face_dot) = _fit_planes(self.label, self.count, geometry,
+                                                          face_error, None)
+        self._find_bad()
+
+    @property
+    def merged(self):
+        return self.size >= 2  # per region: a single face keeps itself
+
+    def _find_bad(self):
+        bad_region = self.merged & ((self.in_error + 2.0 * self.deviation > self._budget)
+                                    | (self.min_dot < MIN_NORMAL_DOT))
+        self.bad_faces = np.empty(0, np.int64)
+        if bad_region.any():
+            # Its faces that break the budget alone (too far from the plane, or
+            # turned away from it), or whose own error leaves no room for the
+            # region's deviation; a bad region always has one (its farthest or
+            # most turned face, or the one that carries its in_error).
+            faces = np.flatnonzero(bad_region[self.label])
+            error = self._face_error if np.ndim(self._face_error) == 0 else \
+                self._face_error[faces]
+            worst = ((error + 2.0 * self.face_distance[faces] > self._budget)
+                     | (error + 2.0 * self.deviation[self.label[faces]] > self._budget)
+                     | (self.face_dot[faces] < MIN_NORMAL_DOT))
+            self.bad_faces = faces[worst]
+
+    def set_aside(self, faces, keep_faces):
+        """Keep these faces as they are and form again the regions they were in."""
+        if keep_faces[faces].all():
+            raise RuntimeError("simplify: a face to set aside already was (a bug)")
+        keep_faces[faces] = True
+        affected = np.zeros(self.count, bool)
+        affected[self.label[faces]] = True
+        members = np.flatnonzero(affected[self.label])
+        local = np.full(len(self.label), -1, np.int64)
+        local[members] = np.arange(len(members))
+        a, b = self._joinable
+        la, lb = local[a], local[b]
+        use = (la >= 0) & (lb >= 0)
+        use &= ~(keep_faces[a] | keep_faces[b])
+        count, label = _components(len(members), la[use], lb[use])
+        fit = _fit_planes(label, count, self._geometry, self._face_error, members)
+        self.label[members] = label + self.count
+        self.size[affected] = 0  # the old regions are now empty
+        self.size, self.normal, self.deviation, self.min_dot, self.in_error = (
+            np.concatenate([old, new]) for old, new in
+            zip((self.size, self.normal, self.deviation, self.min_dot, self.in_error), fit[:5]))
+        self.face_distance[members], self.face_dot[members] = fit[5], fit[6]
+        self.count += count
+        self._find_bad()
+
+
+def _fit_planes(label, count, geometry, face_error, faces):
+    """Per region (size, normal (R, 3), deviation, min_dot, in_error), per face
+    (distance to its region's plane, dot of its normal with that plane's).
+
+    faces: the faces that label is for (None: all).
+    """
+    def of(x):
+        return x if faces is None else np.take(x, faces, axis=-1)
+
+    cross, area, corners, face_normal_in = (of(geometry.cross), of(geometry.area),
+                                            of(geometry.corners), of(geometry.normal))
+    size = np.bincount(label, minlength=count)
+    normal = np.stack([np.bincount(label, cross[k], count) for k in range(3)])
+    length = np.sqrt(np.einsum("kr,kr->r", normal, normal))
+    normal /= np.where(length > 0, length, 1.0)
+    face_normal = np.take(normal, label, axis=1)
+    # Heights of the corners along the region's normal; the plane passes
+    # through the area-weighted mean height of the faces' centroids.
+    height = [np.einsum("kf,kf->f", face_normal, corners[:, c]) for c in range(3)]
+    weight = np.bincount(label, area, count)
+    centroid_height = (height[0] + height[1] + height[2]) / 3.0
+    offset = np.bincount(label, area * centroid_height, count) / np.where(weight > 0, weight,
+                                                                             1.0)
+    face_offset = np.take(offset, label)
+    distance = np.abs(height[0] - face_offset)
+    for c in (1, 2):
+        np.maximum(distance, np.abs(height[c] - face_offset), out=distance)
+    deviation = _max_by(label, distance, count)
+    face_dot = np.einsum("kf,kf->f", face_normal_in, face_normal)
+    sliver = getattr(geometry, "sliver", None)
+    if sliver is not None and sliver.any():  # a sliver need only face the same way
+        face_dot = np.where(of(sliver) & (face_dot > 0), 1.0, face_dot)
+    min_dot = -_max_by(label, -face_dot, count)
+    if np.ptp(face_error) == 0:
+        in_error = np.full(count, float(face_error[0]))
+    else:
+        in_error = _max_by(label, of(face_error), count)
+    return size, normal.T, deviation, min_dot, in_error, distance, face_dot
+
+
+def _max_by(label, values, count):
+    out = np.full(count, -np.inf)
+    np.maximum.at(out, label, values)
+    return out
+
+
+def _previous(h):
+    """The half-edge before h in its face."""
+    corner = h % 3
+    return h - corner + (corner + 2) % 3
+
+
+class _RegionBoundary:
+    """The half-edges where a merged region ends, and what each vertex is on them.
+
+    corner: a vertex that must stay (locked, where three regions meet, or on a
+    face that is not merged).  chain_vertex: a vertex where exactly two merged
+    regions meet along a line through it, which may go if the line is straight.
+
+    Only the half-edges on region boundaries are looked at.  A vertex that no
+    such half-edge leaves is inside one region (an open boundary, and every
+    face of a single-face region, has such half-edges).  A vertex that exactly
+    two leave sits where two wedges of its fan meet, and the two half-edges lie
+    in different wedges, so the vertex touches two regions exactly when their
+    regions differ.
+    """
+
+    def __init__(self, topo, regions, locked):
+        label, merged = regions.label, regions.merged
+        n_vertices = len(locked)
+        differ = np.take(label, topo.pair_face_a) != np.take(label, topo.pair_face_b)
+        edges = np.concatenate([topo.pair_a[differ], topo.pair_b[differ], topo.open])
+        edge_region = label[edges // 3]
+        edge_merged = merged[edge_region]
+        edge_start = topo.start[edges]
+
+        out_count = np.bincount(edge_start, minlength=n_vertices)
+        interior_vertex = topo.used & (out_count == 0)
+        # Vertices left by exactly two boundary half-edges: their two regions.
+        two = out_count[edge_start] == 2
+        two_edges = np.flatnonzero(two)
+        sorted_start, order = _sort_with_order(edge_start[two_edges])
+        first, second = two_edges[order[0::2]], two_edges[order[1::2]]
+        chain_like = ((edge_region[first] != edge_region[second])
+                      & edge_merged[first] & edge_merged[second])
+        self.chain_vertex = np.zeros(n_vertices, bool)
+        self.chain_vertex[sorted_start[0::2][chain_like]] = True
+        self.chain_vertex &= ~locked
+        self.corner = topo.used & ~interior_vertex & ~self.chain_vertex
+        self.region_count = regions.count
+
+        self.half_edges = edges[edge_merged]
+        self.region_of = edge_region[edge_merged]
+        self.start = edge_start[edge_merged]
+        self.end = topo.end[self.half_edges]
+        self.next = self._next_in_loop(n_vertices)
+        # A region whose boundary passes twice through one vertex, or that holds
+        # a locked vertex inside, is not a disk with holes whose inner vertices
+        # may go: its faces at that vertex are set aside, which makes the vertex
+        # a corner of the faces that remain.
+        key = self._sorted_key
+        pinched = np.unique(key[1:][key[1:] == key[:-1]])
+        locked_inside = np.flatnonzero(interior_vertex & locked)
+        if pinched.size or locked_inside.size:
+            at = topo.start
+            corner_key = np.repeat(label, 3) * np.int64(n_vertices) + at
+            holding = np.isin(corner_key, pinched) | np.isin(at, locked_inside)
+            self.pinched_faces = np.unique(np.flatnonzero(holding) // 3)
+        else:
+            self.pinched_faces = np.empty(0, np.int64)
+
+    def _next_in_loop(self, n_vertices):
+        """Index (into half_edges) of the boundary half-edge that follows each one."""
+        key = self.region_of * np.int64(n_vertices) + self.start
+        sorted_key, order = _sort_with_order(key)
+        self._sorted_key = sorted_key
+        want = self.region_of * np.int64(n_vertices) + self.end
+        found = np.searchsorted(sorted_key, want)
+        found = np.minimum(found, len(order) - 1)
+        nxt = order[found]
+        nxt[key[nxt] != want] = -1  # only when a region is pinched (then it will not be used)
+        return nxt
+
+
+def _keep_vertices(verts, boundary, chain_limit):
+    """Which vertices stay, and each region's largest chain deviation.
+
+    A chain runs along a region's boundary from one kept vertex to the next.
+    Its inner vertices go when each lies within its chain_limit (per vertex) of
+    the straight segment
+    between its ends.  The decision is per vertex, so both regions that share a
+    chain see the same kept vertices.
+    """
+    kept = boundary.corner.copy()
+    deviation = np.zeros(len(verts))
+    for round_ in range(64):
+        chains = _Chains(verts, boundary, kept)
+        # Splitting each chain at its farthest vertex keeps the fewest, but a
+        # zigzag (slivers along an edge) can take as many rounds as it has
+        # teeth: after a few rounds, every vertex still too far stays at once.
+        split = chains.to_split(chain_limit, every_far=round_ >= GREEDY_AFTER)
+        if not split.size:
+            deviation = chains.deviation
+            break
+        kept[split] = True
+    else:
+        raise RuntimeError("chain splitting did not settle")  # each round keeps more vertices
+    region_dev = np.zeros(boundary.region_count)
+    dropped = ~kept[boundary.start]
+    np.maximum.at(region_dev, boundary.region_of[dropped], deviation[boundary.start[dropped]])
+    return kept, region_dev, chains
+
+
+class _Chains:
+    """The chains between kept vertices, found by pointer jumping along the loops."""
+
+    def __init__(self, verts, boundary, kept):
+        self.boundary = boundary
+        self._verts = verts
+        start_kept = kept[boundary.start]
+        n = len(boundary.start)
+        index = np.arange(n)
+        prev = np.empty(n, np.int64)
+        valid = boundary.next >= 0
+        prev[boundary.next[valid]] = index[valid]
+        # head: the chain's first half-edge (whose start is kept); loops without a
+        # kept vertex never reach one and are handled by to_split.
+        self.head = _jump(np.where(start_kept, index, prev), start_kept)
+        end_kept = kept[boundary.end]
+        self.tail = _jump(np.where(end_kept, index, boundary.next), end_kept)
+        self.kept = kept
+        self.has_head = start_kept[self.head]
+        a = verts[boundary.start[self.head]]
+        b = verts[boundary.end[self.tail]]
+        p = verts[boundary.start]
+        self.deviation = np.zeros(len(verts))
+        inner = ~start_kept & self.has_head
+        self.deviation[boundary.start[inner]] = _segment_distance(p[inner], a[inner], b[inner])
+        self.start_kept = start_kept
+
+    def to_split(self, chain_limit, every_far=False):
+        """Vertices to keep so that every chain is straight, distinct and not closed.
+
+        every_far: also every inner vertex too far from its chain's segment.
+        """
+        b = self.boundary
+        inner = ~self.start_kept
+        orphan = inner & ~self.has_head  # a whole loop with nothing kept yet
+        if np.any(orphan):
+            return self._one_per_loop(np.flatnonzero(orphan))
+        closed = b.start[self.head] == b.end[self.tail]
+        too_far = self.deviation[b.start] > chain_limit[b.start]
+        bad = inner & (closed | too_far)
+        bad_chain = np.zeros(len(b.start), bool)
+        bad_chain[self.head[bad]] = True
+        bad_chain |= self._duplicate_segments()
+        if not bad_chain.any():
+            return np.empty(0, np.int64)
+        farthest = self._farthest_inner(np.flatnonzero(bad_chain))
+        if every_far:
+            return np.union1d(farthest, b.start[inner & too_far])
+        return farthest
+
+    def _duplicate_segments(self):
+        """Heads of chains that would become the same edge as another chain.
+
+        Two chains with the same ends in the same region (a region's loop of
+        just two chains, or a region meeting another along two separate lines)
+        would collapse onto one edge: the mesh would no longer be a manifold.
+        """
+        b = self.boundary
+        heads = np.flatnonzero(self.start_kept)
+        if not heads.size:
+            return np.zeros(len(b.start), bool)
+        lo = np.minimum(b.start[heads], b.end[self.tail[heads]])
+        hi = np.maximum(b.start[heads], b.end[self.tail[heads]])
+        n = np.int64(len(self.kept))
+        key = (b.region_of[heads] * n + lo) * n + hi
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        duplicate = (counts[inverse] > 1) & (self.tail[heads] != heads)  # only chains can split
+        out = np.zeros(len(b.start), bool)
+        out[heads[duplicate]] = True
+        return out
+
+    def _farthest_inner(self, chain_heads):
+        """For each chain, its inner vertex farthest from the segment (the middle if closed)."""
+        b = self.boundary
+        inner = np.flatnonzero(~self.start_kept & np.isin(self.head, chain_heads))
+        if not inner.size:
+            return np.empty(0, np.int64)
+        score = self.deviation[b.start[inner]]
+        closed = b.start[self.head[inner]] == b.end[self.tail[inner]]
+        # On a closed chain the farthest vertex from its (single) end point.
+        a = self.verts_of(b.start[self.head[inner]])
+        far = np.linalg.norm(self.verts_of(b.start[inner]) - a, axis=1)
+        score = np.where(closed, far, score)
+        order = np.lexsort((-score, self.head[inner]))
+        first = np.ones(len(order), bool)
+        first[1:] = self.head[inner][order][1:] != self.head[inner][order][:-1]
+        return b.start[inner[order[first]]]
+
+    def _one_per_loop(self, orphans):
+        """A first kept vertex on each loop that has none."""
+        b = self.boundary
+        loop = _cycle_min(b.next)[orphans]
+        return np.unique(b.start[np.unique(loop)])
+
+    def verts_of(self, index):
+        return self._verts[index]
+
+
+def _doublings(n):
+    """Rounds of pointer doubling that cover any path or cycle of n elements."""
+    return int(np.ceil(np.log2(max(n, 2)))) + 1
+
+
+def _jump(pointer, is_root):
+    """Follow pointers to the root each path ends at (a root points to itself).
+
+    Elements on a cycle without a root end anywhere on it; the caller checks
+    is_root of the result.
+    """
+    p = pointer.copy()
+    for _ in range(_doublings(len(p))):
+        q = p[p]
+        if np.array_equal(q, p):
+            break
+        p = q
+    return p
+
+
+def _cycle_min(nxt):
+    """The smallest index on the cycle of nxt through each element (all on cycles)."""
+    label = np.arange(len(nxt))
+    step = nxt.copy()
+    for _ in range(_doublings(len(nxt))):
+        label = np.minimum(label, label[step])
+        step = step[step]
+    return label
+
+
+def _rank_on_cycle(nxt, leader):
+    """Steps from each element's leader along nxt (the leader has rank 0)."""
+    n = len(nxt)
+    prev = np.empty(n, np.int64)
+    prev[nxt] = np.arange(n)
+    is_leader = leader == np.arange(n)
+    prev[is_leader] = np.flatnonzero(is_leader)
+    rank = (~is_leader).astype(np.int64)
+    for _ in range(_doublings(n)):
+        rank = rank + rank[prev]
+        prev = prev[prev]
+    return rank
+
+
+def _segment_distance(p, a, b):
+    ab = b - a
+    length2 = np.einsum("ij,ij->i", ab, ab)
+    t = np.einsum("ij,ij->i", p - a, ab) / np.where(length2 > 0, length2, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    return np.linalg.norm(p - closest, axis=1)
+
+
+class _Loops:
+    """Each merged region's boundary loops as kept vertices in order.
+
+    vertex, region, loop: one row per kept loop vertex, sorted by region, then
+    loop, then position along the loop (region on the left).
+    """
+
+    def __init__(self, boundary, chains):
+        heads = np.flatnonzero(chains.start_kept)
+        position = np.full(len(boundary.start), -1, np.int64)
+        position[heads] = np.arange(len(heads))
+        successor = position[boundary.next[chains.tail[heads]]]
+        leader = _cycle_min(successor)
+        rank = _rank_on_cycle(successor, leader)
+        region = boundary.region_of[heads]
+        order = np.lexsort((rank, leader, region))
+        self.vertex = boundary.start[heads][order]
+        self.region = region[order]
+        self.loop = leader[order]
+
+
+def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_error):
+    """New faces for the merged regions, unmerged faces as they were.
+
+    Returns (faces, their error bounds, faces of regions that failed), a failed
+    region being one whose new triangles cannot all be made to face its way or
+    do not number what a disk with its holes needs.
+    """
+    keep = ~regions.merged[regions.label]
+    region_error = regions.in_error + 2.0 * np.maximum(regions.deviation, 0.0) + chain_dev
+    if not len(loops.region):  # nothing merged
+        return tris, face_error, np.empty(0, np.int64)
+    flat = _project(verts[loops.vertex], regions.normal[loops.region])
+    starts = np.flatnonzero(np.r_[True, loops.region[1:] != loops.region[:-1]])
+    ends = np.r_[starts[1:], len(loops.region)]
+    simple, simple_faces = _triangulate_small(loops, flat, starts, ends)
+    new_faces, failed = [simple_faces], []
+    for s, e in zip(starts[~simple], ends[~simple]):
+        triangles = _triangulate_polygon(flat[s:e], loops.loop[s:e])
+        if triangles is None:
+            failed.append(loops.region[s])
+        else:
+            new_faces.append(s + triangles)
+    failed = np.asarray(failed, np.int64)
+    if failed.size:
+        return tris, face_error, np.flatnonzero(np.isin(regions.label, failed))
+    rows = np.concatenate(new_faces)  # rows of loops, three per new face
+    kept_faces = tris[keep]
+    faces = np.concatenate([kept_faces, loops.vertex[rows]])
+    error = np.concatenate([face_error[keep], region_error[loops.region[rows[:, 0]]]])
+    unsound = _unsound_regions(faces, len(kept_faces), loops.region[rows[:, 0]],
+                               topo.start[topo.open], topo.end[topo.open], len(verts))
+    if unsound.size:
+        return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
+    return faces, error, np.empty(0, np.int64)
+
+
+def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices):
+    """Regions whose new faces break the output's edges, however the argument failed.
+
+    Every directed edge of the output must be used once, and have its reverse,
+    unless it is a boundary edge of the input (which all stay, since their
+    vertices do).  A region whose boundary doubles back on itself (a needle
+    that two regions on different planes both fill) would break that.
+    """
+    n = np.int64(n_vertices)
+    start, end = faces.ravel().astype(np.int64), faces[:, [1, 2, 0]].ravel().astype(np.int64)
+    key, order = _sort_with_order(start * n + end)
+    bad = np.zeros(len(start), bool)
+    repeated = np.flatnonzero(key[1:] == key[:-1])
+    bad[order[repeated]] = bad[order[repeated + 1]] = True
+    reverse = end * n + start
+    found = np.minimum(np.searchsorted(key, reverse), len(key) - 1)
+    lonely = key[found] != reverse
+    if lonely.any():  # allowed only on the input's own boundary
+        lonely = np.flatnonzero(lonely)
+        boundary = np.sort(open_start * n + open_end)
+        want = start[lonely] * n + end[lonely]
+        there = np.minimum(np.searchsorted(boundary, want), max(len(boundary) - 1, 0))
+        allowed = boundary[there] == want if len(boundary) else np.zeros(len(want), bool)
+        bad[lonely[~allowed]] = True
+    if not bad.any():
+        return np.empty(0, np.int64)
+    # Blame the regions whose new faces hold a broken edge, or failing that
+    # (only old faces hold one), every region with a new face at its ends.
+    bad_face = np.unique(np.flatnonzero(bad) // 3)
+    bad_face = bad_face[bad_face >= n_kept] - n_kept
+    if bad_face.size:
+        return np.unique(new_region[bad_face])
+    at = np.zeros(n_vertices, bool)
+    at[start[bad]] = at[end[bad]] = True
+    return np.unique(new_region[at[faces[n_kept:]].any(axis=1)])
+
+
+def _project(points, normals):
+    """Coordinates in each row's plane, in a frame where the plane normal points at us."""
+    helper = np.eye(3)[np.argmin(np.abs(normals), axis=1)]
+    u = np.cross(helper, normals)
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    w = np.cross(normals, u)
+    return np.stack([np.einsum("ij,ij->i", points, u), np.einsum("ij,ij->i", points, w)], 1)
+
+
+def _doubled_area(a, b, c):
+    return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (
+        b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+
+def _triangulate_small(loops, flat, starts, ends):
+    """Regions bounded by one triangle or one quadrilateral, all at once.
+
+    Most regions of a voxel-like surface are rectangles; a Python call per
+    region would dominate the running time.  Returns which regions were done
+    and their faces (as rows of loops).
+    """
+    size = ends - starts
+    single = loops.loop[starts] == loops.loop[ends - 1]
+    triangle = single & (size == 3)
+    quad = single & (size == 4)
+    q = starts[quad][:, None] + np.arange(4)
+    p = flat[q]
+    diag02 = (_doubled_area(p[:, 0], p[:, 1], p[:, 2]) > 0) & (
+        _doubled_area(p[:, 0], p[:, 2], p[:, 3]) > 0)
+    diag13 = (_doubled_area(p[:, 1], p[:, 2], p[:, 3]) > 0) & (
+        _doubled_area(p[:, 1], p[:, 3], p[:, 0]) > 0)
+    split02 = np.concatenate([q[diag02][:, [0, 1, 2]], q[diag02][:, [0, 2, 3]]])
+    use13 = ~diag02 & diag13
+    split13 = np.concatenate([q[use13][:, [1, 2, 3]], q[use13][:, [1, 3, 0]]])
+    t = starts[triangle][:, None] + np.arange(3)
+    t_ok = _doubled_area(flat[t[:, 0]], flat[t[:, 1]], flat[t[:, 2]]) > 0
+    done = np.zeros(len(starts), bool)
+    done[np.flatnonzero(triangle)[t_ok]] = True
+    done[np.flatnonzero(quad)[diag02 | diag13]] = True
+    return done, np.concatenate([t[t_ok], split02, split13]).astype(np.int64)
+
+
+def _triangulate_polygon(flat, loop_ids):
+    """Triangles (local rows) of one polygon with holes, or None if it cannot be trusted.
+
+    manifold3d's ear clipper may leave a triangle of three collinear points
+    where holes line up; flipping its long edge with the neighbouring triangle
+    removes it (the middle point then joins the neighbour's apex).
+    """
+    import manifold3d
+
+    cut = np.flatnonzero(np.r_[True, loop_ids[1:] != loop_ids[:-1]])
+    polygons = np.split(flat, cut[1:])
+    local = np.asarray(manifold3d.triangulate(polygons), dtype=np.int64).reshape(-1, 3)
+    # A disk with h holes and n boundary vertices has n + 2 h - 2 triangles.
+    if len(local) != len(flat) + 2 * (len(cut) - 1) - 2:
+        return None
+    extent = np.ptp(flat, axis=0).max(initial=0.0)
+    return _flip_flat_triangles(flat, local, 1e-12 * extent * extent)
+
+
+def _flip_flat_triangles(flat, local, min_area, max_flips=1000):
+    """Remove flat triangles by flips; None if some cannot be removed.
+
+    Where several flat triangles lie side by side along one line, a flip may
+    only work once its neighbour has been fixed, so each round tries them all.
+    """
+    for _ in range(max_flips):
+        doubled = _doubled_area(flat[local[:, 0]], flat[local[:, 1]], flat[local[:, 2]])
+        bad = np.flatnonzero(doubled <= min_area)
+        if not bad.size:
+            return local
+        if not any(_flip_one(flat, local, t) for t in bad):
+            return None
+    return None
+
+
+def _flip_one(flat, local, t):
+    """Split the neighbour across the long edge of flat triangle t at its middle point.
+
+    t = (a, b, m) with m on the segment a b; its neighbour (b, a, x) becomes
+    (b, m, x) and (m, a, x), which cover the same area and use every edge of
+    the two old triangles' outline once.
+    """
+    corners = local[t]
+    p = flat[corners]
+    lengths = [np.sum((p[(k + 1) % 3] - p[k]) ** 2) for k in range(3)]
+    k = int(np.argmax(lengths))  # the long edge runs corners[k] -> corners[k+1]
+    a, b, m = corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]
+    # The neighbour holds the same edge the other way round: b -> a.
+    for u in range(len(local)):
+        row = local[u]
+        for j in range(3):
+            if row[j] == b and row[(j + 1) % 3] == a:
+                x = row[(j + 2) % 3]
+                first, second = np.array([b, m, x]), np.array([m, a, x])
+                if (_doubled_area(*flat[first]) <= 0) or (_doubled_area(*flat[second]) <= 0):
+                    return False
+                local[t], local[u] = first, second
+                return True
+    return False  # the long edge is on the region's boundary: the polygon is not valid
+
+
+def _compact(vertices, faces, face_error) -> Simplified:
+    """Drop unused vertices; keep the input's own coordinates and dtype."""
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces, dtype=np.int64)
+    used = np.zeros(len(vertices), bool)
+    used[faces.ravel()] = True
+    source = np.flatnonzero(used)
+    new_index = np.full(len(vertices), -1, np.int64)
+    new_index[source] = np.arange(len(source))
+    index_type = np.int32 if len(source) < 2 ** 31 - 1 else np.int64
+    out_faces = new_index[faces].astype(index_type)
+    return Simplified(vertices[source], out_faces, source, np.asarray(face_error, float),
+                      {"error_bound": float(np.max(face_error, initial=0.0))})
