@@ -6,7 +6,13 @@
 // float or double precision (SDF_DOUBLE), so `--precision double` needs no
 // second copy of any node.
 
-#define LANES 16
+// LANES comes from the build (-DLANES, sdfmesh/interface.py: build_defines), where the
+// host pads its arrays by the same number.  The vector types below are 16 wide.
+#ifndef LANES
+#error "LANES is not defined: build through sdfmesh.runtime.Runtime.build"
+#elif LANES != 16
+#error "LANES must be 16: vreal, vmask and LANE_INDEX are 16-wide vectors"
+#endif
 
 #if SDF_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable

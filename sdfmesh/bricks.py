@@ -25,7 +25,8 @@ import numpy as np
 from . import certify, meshers, sharp
 from .errors import NothingToMesh
 from .grid import TIE_SHIFT, Grid
-from .sampling import LANES, Evaluator, raise_first_non_finite
+from .interface import LANES, SAMPLE_BRICK
+from .sampling import Evaluator, raise_first_non_finite
 
 BRICK = 128  # cells per brick edge: 8.6 MB of float32 samples, one Flying Edges call
 SUB = 16  # cells per pruning sub-brick edge (a multiple of LANES)
@@ -126,6 +127,7 @@ class BrickSampler:
 
     def __init__(self, evaluator: Evaluator):
         self.evaluator = evaluator
+        # A kernel object of its own: samplers that share an evaluator set arguments apart.
         self._kernel = evaluator.runtime.cl.Kernel(evaluator.program, "sample_brick")
 
     def near(self, plan: BrickPlan, index: int) -> tuple[np.ndarray, np.ndarray, tuple]:
@@ -145,23 +147,23 @@ class BrickSampler:
 
     def sample(self, plan: BrickPlan, index: int, near, centre_values, counts) -> np.ndarray:
         ev = self.evaluator
-        cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
+        cl, queue, compiled = ev.runtime.cl, ev.runtime.queue, ev.compiled
         grid = plan.grid
         start, samples = plan.sampled_extent(index)
         ni, nj, nk = (int(s) for s in samples)
         out = np.empty((ni, nj, nk), dtype=ev.dtype)
-        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-        near_b = cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(near, dtype=np.uint8))
-        centre_b = cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(centre_values, dtype=ev.dtype))
+        near_b = compiled.input(np.asarray(near, dtype=np.uint8))
+        centre_b = compiled.input(np.asarray(centre_values, dtype=ev.dtype))
         bad = np.array([np.iinfo(np.int32).max], dtype=np.int32)
-        bad_b = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=bad)
-        out_b = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)  # not USE_HOST_PTR: see grid()
-        real = ev.dtype
-        self._kernel.set_args(
-            out_b, ev._params, *(np.int32(s) for s in start), np.int32(ni), np.int32(nj), np.int32(nk),
-            np.int32(plan.sub), *(np.int32(c) for c in counts), near_b, centre_b,
-            *(real(v) for v in grid.origin), real(grid.h), real(plan.tie),
-            *(real(c * grid.h) for c in TIE_SHIFT), bad_b)
+        bad_b = cl.Buffer(ev.runtime.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                          hostbuf=bad)
+        out_b = compiled.buffer(out.nbytes, cl.mem_flags.WRITE_ONLY)  # not USE_HOST_PTR: see grid()
+        (i0, j0, k0), (si, sj, sk) = start, counts
+        (ox, oy, oz), (sx, sy, sz) = grid.origin, (c * grid.h for c in TIE_SHIFT)
+        SAMPLE_BRICK.bind(self._kernel, ev.dtype, out=out_b, P=compiled.params, i0=i0, j0=j0,
+                          k0=k0, ni=ni, nj=nj, nk=nk, sub=plan.sub, si=si, sj=sj, sk=sk,
+                          near=near_b, centre_value=centre_b, ox=ox, oy=oy, oz=oz, h=grid.h,
+                          tie=plan.tie, shift_x=sx, shift_y=sy, shift_z=sz, bad=bad_b)
         from .runtime import launch
 
         rows = -(-ni * nj // 16) * 16  # whole work-groups: an odd row count would give groups of 1

@@ -22,6 +22,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from .errors import DeviceError
+from .interface import build_defines
 
 
 def cache_dir() -> Path:
@@ -125,14 +126,21 @@ class Runtime:
         self.device = device
         self.context = cl.Context([device])
         self.queue = cl.CommandQueue(self.context)
-        self._programs: dict[tuple[str, str], object] = {}
+        self._programs: dict[tuple[str, tuple[str, ...]], object] = {}
 
-    def build(self, source: str, double: bool = False):
-        """Build (or fetch from cache) a program; a failure names the saved source and log."""
+    def build(self, source: str, double: bool = False, defines: dict | None = None,
+              options: tuple[str, ...] = ()):
+        """Build (or fetch from cache) a program; a failure names the saved source and log.
+
+        Every program is built with the layout constants of interface.build_defines()
+        (-DLANES=16, ...), SDF_DOUBLE and `defines` (more -DNAME=value constants);
+        `options` adds more build options (tests ask for -cl-kernel-arg-info)."""
         if double and not self.info.double:
-            raise DeviceError(f"{self.info.label} has no double precision; use --precision float")
-        options = "-DSDF_DOUBLE=1" if double else "-DSDF_DOUBLE=0"
-        key = (source, options)
+            raise DeviceError(f"{self.info.label} has no double precision; use precision=\"float\"")
+        flags = (f"-DSDF_DOUBLE={int(double)}",
+                 *(f"-D{k}={v}" for k, v in {**build_defines(), **(defines or {})}.items()),
+                 "-cl-mad-enable", *options)
+        key = (source, flags)
         if key in self._programs:
             return self._programs[key]
         if os.environ.get("SDFMESH_DEBUG"):
@@ -141,7 +149,7 @@ class Runtime:
         cache.mkdir(parents=True, exist_ok=True)
         try:
             program = self.cl.Program(self.context, source).build(
-                options=[options, "-cl-mad-enable"], cache_dir=str(cache))
+                options=list(flags), cache_dir=str(cache))
         except self.cl.Error as e:
             saved = _save_failed(source, str(e))
             raise DeviceError(f"an OpenCL program failed to build on {self.info.label}; "

@@ -4,36 +4,34 @@ from __future__ import annotations
 
 import numpy as np
 
-from .codegen import GeneratedSdf, generate
+from .codegen import GeneratedSdf
+from .compiled import CompiledScene
 from .errors import NonFiniteError
 from .grid import TIE_SHIFT, Grid
+from .interface import LANES, SAMPLE_GRID, SAMPLE_POINTS
 from .kernels import read_kernel
 from .nodes import Node
-from .runtime import Runtime, default_runtime, launch
+from .runtime import Runtime, launch
 
-LANES = 16
+__all__ = ["LANES", "Evaluator", "raise_first_non_finite"]
 
 
 class Evaluator:
-    """A scene compiled for one device and precision."""
+    """A scene compiled for one device and precision (compiled.CompiledScene with
+    kernels/sample.cl), evaluated at points or on a grid."""
 
     def __init__(self, root: Node, precision: str = "float", runtime: Runtime | None = None,
                  generated: GeneratedSdf | None = None):
+        self.compiled = CompiledScene(root, [read_kernel("sample.cl")], precision, runtime,
+                                      generated)  # pass `generated` to skip a second codegen
         self.root = root
-        self.runtime = runtime or default_runtime()
-        self.double = precision == "double"
-        self.dtype = np.float64 if self.double else np.float32
-        self.generated = generated or generate(root)  # pass it to skip a second codegen
-        self.program = self.runtime.build(self.generated.source + "\n" + read_kernel("sample.cl"),
-                                          double=self.double)
-        cl = self.runtime.cl
-        params = self.generated.params.astype(self.dtype)
-        self._params = cl.Buffer(self.runtime.context,
-                                 cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=params)
+        self.runtime = self.compiled.runtime
+        self.double = self.compiled.double
+        self.dtype = self.compiled.real
+        self.generated = self.compiled.generated
+        self.program = self.compiled.program  # bricks.py and sharp.py fetch their kernels here
+        self._params = self.compiled.params
         self.evaluations = 0
-        # Fetch each kernel once: pyopencl builds a new kernel object per attribute access.
-        self._grid_kernel = cl.Kernel(self.program, "sample_grid")
-        self._points_kernel = cl.Kernel(self.program, "sample_points")
 
     def points(self, p: np.ndarray) -> np.ndarray:
         """SDF at points p (N, 3); returns float64 (N,)."""
@@ -43,14 +41,12 @@ class Evaluator:
         padded = max(LANES, -(-n // LANES) * LANES)
         coords = np.zeros((3, padded), dtype=self.dtype)
         coords[:, :n] = p.T
-        ctx, q = self.runtime.context, self.runtime.queue
-        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-        bufs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in coords]
+        px, py, pz = (self.compiled.input(c) for c in coords)
         out = np.empty(padded, dtype=self.dtype)
-        out_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        self._points_kernel.set_args(out_buf, self._params, *bufs)
-        launch(q, self._points_kernel, (padded // LANES,))
-        cl.enqueue_copy(q, out, out_buf)
+        out_buf = self.compiled.buffer(out.nbytes, cl.mem_flags.WRITE_ONLY)
+        kernel = self.compiled.bind(SAMPLE_POINTS, out=out_buf, px=px, py=py, pz=pz)
+        launch(self.runtime.queue, kernel, (padded // LANES,))
+        cl.enqueue_copy(self.runtime.queue, out, out_buf)
         self.evaluations += n
         return out[:n].astype(np.float64)
 
@@ -67,20 +63,20 @@ class Evaluator:
         out = np.empty(grid.shape, dtype=self.dtype)
         rows_per_slab = max(1, min(nx, (1 << 22) // max(1, ny * nz)))
         z_blocks = -(-nz // LANES)
-        kernel = self._grid_kernel
-        ox, oy, oz = (self.dtype(v) for v in grid.origin)
-        shift = [self.dtype(c * grid.h) for c in TIE_SHIFT]
+        ox, oy, oz = grid.origin
+        sx, sy, sz = (c * grid.h for c in TIE_SHIFT)
         # A device buffer of its own, copied out after each slab.  USE_HOST_PTR on
         # the NumPy slabs would save that copy, but their addresses are not
         # aligned as the device asks (128 bytes), and PoCL 3.0 then crashed now
         # and then, depending on where the allocator had put the arrays.
-        buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY,
-                        rows_per_slab * ny * nz * np.dtype(self.dtype).itemsize)
+        buf = self.compiled.buffer(rows_per_slab * ny * nz * np.dtype(self.dtype).itemsize,
+                                   cl.mem_flags.WRITE_ONLY)
         for start in range(0, nx, rows_per_slab):
             stop = min(nx, start + rows_per_slab)
             slab = out[start:stop]
-            kernel.set_args(buf, self._params, np.int32(ny), np.int32(nz), np.int32(start),
-                            ox, oy, oz, self.dtype(grid.h), self.dtype(tie), *shift)
+            kernel = self.compiled.bind(SAMPLE_GRID, out=buf, ny=ny, nz=nz, i_start=start,
+                                        ox=ox, oy=oy, oz=oz, h=grid.h, tie=tie,
+                                        shift_x=sx, shift_y=sy, shift_z=sz)
             launch(self.runtime.queue, kernel, ((stop - start) * ny, z_blocks))
             cl.enqueue_copy(self.runtime.queue, slab, buf)
             _check_finite(slab, start, grid)
@@ -88,7 +84,6 @@ class Evaluator:
                 progress(stop, nx)
         self.evaluations += grid.samples
         return out
-
 
 
 def _check_finite(slab: np.ndarray, start: int, grid: Grid):

@@ -127,3 +127,95 @@ def test_generated_source_reads_one_line_per_node():
     assert lines[0].endswith("// sdf.children[0]")
     assert lines[1].endswith("// sdf.children[1].children[0]")
     assert lines[2].endswith("// sdf")
+
+
+# -- the host/device interfaces (sdfmesh/interface.py) ------------------------------------
+
+def _declared_kernels():
+    import sdfmesh.bricks  # noqa: F401  every module that declares kernels is imported
+    import sdfmesh.simulate  # noqa: F401
+    from sdfmesh import interface
+
+    return interface.DECLARED
+
+
+def _program_source(source: str) -> str:
+    """A program holding the kernels of `source`, assembled as their users assemble it."""
+    from sdfmesh.kernels import read_kernel
+
+    scene = codegen.generate(n.Sphere(radius=1.0)).source
+    if source in ("sample.cl", "simulate.cl"):
+        return scene + "\n" + read_kernel(source)
+    raise AssertionError(f"kernels of {source} are declared: say here how their program is put together")
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_every_declared_kernel_builds_with_the_declared_arguments(runtime, precision):
+    """Each kernel in interface.py against its .cl file: the same arguments, in the same
+    order, with the same names, types, address spaces and const-ness."""
+    import pyopencl as cl
+
+    info = cl.kernel_arg_info
+    declared = _declared_kernels()
+    sources = sorted({k.source for k in declared})
+    assert {"sample.cl", "simulate.cl"} <= set(sources)
+    for source in sources:
+        program = runtime.build(_program_source(source), double=precision == "double",
+                                options=("-cl-kernel-arg-info",))
+        for kernel in (k for k in declared if k.source == source):
+            built = cl.Kernel(program, kernel.name)
+            assert built.num_args == len(kernel.args), kernel.name
+            for i, arg in enumerate(kernel.args):
+                where = f"{kernel.name} argument {i} ({arg.name})"
+                # PoCL reports an argument named like a built-in (edge_hermite's `step`)
+                # with a prefix.
+                assert built.get_arg_info(i, info.NAME).removeprefix("_cl_") == arg.name, where
+                # The type as written: `real` is reported by its typedef's name.
+                type_name = built.get_arg_info(i, info.TYPE_NAME)
+                assert type_name == arg.type + ("*" if arg.pointer else ""), where
+                address = built.get_arg_info(i, info.ADDRESS_QUALIFIER)
+                assert address == (cl.kernel_arg_address_qualifier.GLOBAL if arg.pointer
+                                   else cl.kernel_arg_address_qualifier.PRIVATE), where
+                qualifier = built.get_arg_info(i, info.TYPE_QUALIFIER)
+                const = bool(qualifier & cl.kernel_arg_type_qualifier.CONST)
+                assert const == (arg.const and arg.pointer), where  # a scalar's const is not reported
+
+
+def test_a_kernel_is_bound_by_name_and_refuses_a_missing_or_unknown_argument():
+    import numpy as np
+
+    from sdfmesh.interface import ADVANCE_SPHERES, SAMPLE_POINTS
+
+    values = SAMPLE_POINTS.values(np.float64, out="o", P="p", px="x", py="y", pz="z")
+    assert values == ["o", "p", "x", "y", "z"]  # declared order, whatever the keyword order
+    ints = ADVANCE_SPHERES.values(np.float32, **{a.name: 1.5 for a in ADVANCE_SPHERES.args})
+    assert [type(v) for v in ints[8:10]] == [np.float32, np.float32]
+    assert type(ints[ADVANCE_SPHERES.names.index("max_substeps")]) is np.int32
+    with pytest.raises(TypeError, match=r"missing \['pz'\]"):
+        SAMPLE_POINTS.values(np.float32, out=1, P=2, px=3, py=4)
+    with pytest.raises(TypeError, match=r"unknown \['q'\]"):
+        SAMPLE_POINTS.values(np.float32, out=1, P=2, px=3, py=4, pz=5, q=6)
+
+
+def test_lanes_comes_from_the_build_only():
+    from sdfmesh.interface import LANES, build_defines
+    from sdfmesh.kernels import read_kernel
+
+    assert build_defines()["LANES"] == LANES
+    for name in ("prelude.cl", "sample.cl", "simulate.cl", "render.cl"):
+        assert "#define LANES" not in read_kernel(name), name
+
+
+def test_a_layout_packs_by_name_and_gives_the_build_its_offsets():
+    import numpy as np
+
+    from sdfmesh.interface import Layout
+
+    layout = Layout("S", (("origin", 3), ("max_dist", 1), ("color", 3)))
+    assert layout.defines() == {"S_ORIGIN": 0, "S_MAX_DIST": 3, "S_COLOR": 4} and layout.size == 7
+    packed = layout.pack(np.float32, color=(5, 6, 7), origin=(0, 1, 2), max_dist=3)
+    assert packed.dtype == np.float32 and packed.tolist() == [0, 1, 2, 3, 5, 6, 7]
+    with pytest.raises(TypeError, match=r"missing \['color'\]"):
+        layout.pack(np.float32, origin=(0, 1, 2), max_dist=3)
+    with pytest.raises(ValueError):
+        layout.pack(np.float32, origin=(0, 1), max_dist=3, color=(1, 2, 3))  # a slot's width

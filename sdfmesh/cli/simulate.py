@@ -7,10 +7,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
+from .. import checks
 from ..errors import UsageError
+from ..memory import MemoryBudgetExceeded
 from . import options
 
 
@@ -41,37 +42,32 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return s
 
 
-def _at_least(flag: str, value, low, open_=False):
-    if value is None:
-        return
-    if not math.isfinite(value) or value < low or (open_ and value == low):
-        raise UsageError(f"{flag}: must be {'>' if open_ else '>='} {low:g}, got {value:g}")
-
-
 def check_args(args):
     """Refuse bad flags with their names, before any work."""
-    if args.balls < 1:
-        raise UsageError(f"--balls: must be >= 1, got {args.balls}")
-    _at_least("--seconds", args.seconds, 0, open_=True)
-    _at_least("--dt", args.dt, 0, open_=True)
-    _at_least("--friction", args.friction, 0)
-    _at_least("--radius", args.radius, 0, open_=True)
-    _at_least("--fps", args.fps, 0, open_=True)
-    if not 0 <= args.restitution <= 1:
-        raise UsageError(f"--restitution: must be in [0, 1], got {args.restitution:g}")
+    checks.number(args.balls, "--balls", low=1)
+    checks.number(args.seconds, "--seconds", low=0, low_open=True)
+    checks.number(args.dt, "--dt", low=0, low_open=True)
+    checks.number(args.friction, "--friction", low=0)
+    if args.radius is not None:
+        checks.number(args.radius, "--radius", low=0, low_open=True)
+    checks.number(args.fps, "--fps", low=0, low_open=True)
+    checks.number(args.restitution, "--restitution", low=0, high=1)
     if args.dt > args.seconds:
         raise UsageError(f"--dt: must be <= --seconds ({args.seconds:g}), got {args.dt:g}")
-    for flag in ("width", "height"):
-        if getattr(args, flag) < 1:
-            raise UsageError(f"--{flag}: must be >= 1, got {getattr(args, flag)}")
+    checks.number(args.width, "--width", low=1)
+    checks.number(args.height, "--height", low=1)
     if not args.trajectory and not args.output:
         raise UsageError("nothing to write: give --trajectory F.npz and/or -o F.gif")
-    from ..simulate import check_trajectory_fits
+    from ..simulate import RecordingTooLong, check_trajectory_fits
 
     # The recording is held in memory (the GIF is drawn from it too): refuse it before
     # the scene is even read, as the drop refuses too many --balls.
-    check_trajectory_fits(args.seconds, args.dt, record_every(args.fps, args.dt), args.balls,
-                          flags=True)
+    try:
+        check_trajectory_fits(args.seconds, args.dt, record_every(args.fps, args.dt), args.balls)
+    except RecordingTooLong as e:
+        raise MemoryBudgetExceeded(e.worded(
+            f"--seconds {args.seconds:g}", f"--seconds {e.longest:g} or less at this --fps and --dt",
+            "fewer --balls")) from None
     from ..export import check_output_path
 
     if args.trajectory:
@@ -87,7 +83,8 @@ def record_every(fps: float, dt: float) -> int:
 def run(args) -> int:
     from ..progress import Progress
     from ..scene import load_scene
-    from ..simulate import SimulationSettings, drop, render_frames, simulate
+    from ..simulate import SimulationSettings, drop, simulate
+    from ..simulate_frames import render_frames
 
     check_args(args)
     scene = load_scene(args.scene, args.set)

@@ -6,6 +6,7 @@ import json
 import math
 from dataclasses import dataclass
 
+from .. import checks
 from ..camera import Camera
 from ..errors import SceneError, SdfmeshError, UsageError, ValidationError
 from ..export import FORMATS
@@ -63,9 +64,9 @@ def check_fields(data: dict, known: set[str]) -> None:
 
 
 def finite_number(value, path: str) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(path, f"must be a number, got {json.dumps(value)}")
-    if isinstance(value, int) and abs(value) > 2 ** 53 or not math.isfinite(value):
+    """A JSON number as sent (an int stays an int), at most 2^53 in size."""
+    v = checks.number(value, path, finite=False, error=SceneError, show=json.dumps)
+    if not math.isfinite(v) or isinstance(value, int) and abs(value) > 2 ** 53:
         raise SceneError(path, f"must be a finite number of sensible size, got {value}")
     return value
 
