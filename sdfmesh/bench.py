@@ -234,7 +234,10 @@ def _point(key, res, method, repeat, workdir: Path) -> dict:
               "time": statistics.median(r["time"] for r in runs),
               "sample_time": statistics.median(r["sample_time"] for r in runs),
               "peak": max(r["peak"] for r in runs)}
-    record.update(_child(["--error", key, str(res), mesh_file]))
+    try:
+        record.update(_child(["--error", key, str(res), mesh_file]))
+    except RuntimeError as e:
+        return {"scene": key, "resolution": res, "method": method, "error": f"measuring: {e}"}
     Path(mesh_file).unlink(missing_ok=True)
     return record
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from .camera import Camera
 from .exact import exact_distance
-from .geometry import distance_to_mesh, project_to_surface, sample_faces
+from .geometry import exact_distance_to_mesh, project_to_surface, sample_faces
 from .render import RenderResult, RenderSettings, linear_to_srgb8
 from .sampling import Evaluator
 
@@ -180,7 +180,7 @@ def geometry_metrics(root, verts, faces, voxel: float, surface_points: np.ndarra
     if surface_points is not None and len(surface_points):
         on_surface = project_to_surface(evaluator.points, surface_points)
         converged = np.abs(evaluator.points(on_surface)) < 1e-3 * voxel
-        to_mesh = distance_to_mesh(on_surface[converged], verts, faces)
+        to_mesh = exact_distance_to_mesh(on_surface[converged], verts, faces)
         out["surface_points"] = int(np.count_nonzero(converged))
     out["sdf_to_mesh_max"] = float(to_mesh.max()) if len(to_mesh) else None
     out["sdf_to_mesh_rms"] = _rms(to_mesh) if len(to_mesh) else None

@@ -38,43 +38,6 @@ def face_cross_chunks(verts: np.ndarray, faces: np.ndarray, chunk: int = 1 << 20
         yield s, a, triangle_cross(a, b, c)
 
 
-def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """The closest point of triangle (a[k], b[k], c[k]) to p[k], for every k.
-
-    Region tests on the barycentric coordinates: vertex, edge or face region.
-    """
-    ab, ac, ap = b - a, c - a, p - a
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = p - b
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = p - c
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inside = 1.0 / (va + vb + vc)
-        face = a + (vb * inside)[:, None] * ab + (vc * inside)[:, None] * ac
-        on_ab = a + (d1 / (d1 - d3))[:, None] * ab
-        on_ac = a + (d2 / (d2 - d6))[:, None] * ac
-        on_bc = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[:, None] * (c - b)
-    regions = [((d1 <= 0) & (d2 <= 0), a), ((d3 >= 0) & (d4 <= d3), b), ((d6 >= 0) & (d5 <= d6), c),
-               ((vc <= 0) & (d1 >= 0) & (d3 <= 0), on_ab), ((vb <= 0) & (d2 >= 0) & (d6 <= 0), on_ac),
-               ((va <= 0) & (d4 >= d3) & (d5 >= d6), on_bc)]
-    out = face.copy()
-    decided = np.zeros(len(p), dtype=bool)
-    for mask, point in regions:
-        pick = mask & ~decided
-        out[pick] = point[pick]
-        decided |= pick
-    degenerate = ~np.all(np.isfinite(out), axis=1)  # zero-area triangles: their edges
-    if degenerate.any():
-        out[degenerate] = _closest_on_edges(p[degenerate], a[degenerate], b[degenerate],
-                                            c[degenerate])
-    return out
-
-
 def _closest_on_edges(p, a, b, c):
     """The closest point of the three edges (for triangles with no area)."""
     best, best_d = None, None
@@ -93,40 +56,16 @@ def _closest_on_edges(p, a, b, c):
     return best
 
 
-def distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray,
-                     neighbours: int = 8, chunk: int = 20000) -> np.ndarray:
-    """Distance from each point to the nearest point of the mesh.
+def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest point of the mesh, exact for any triangles
+    (VTK's cell locator), for any triangles: a simplified mesh's are large, and a
+    shortcut through the nearest vertices would miss the nearest face."""
+    import pyvista as pv
 
-    The candidates are the faces around the `neighbours` nearest vertices (a KD-tree):
-    exact whenever the closest triangle touches one of them, which holds for the
-    well-shaped triangles of marching cubes at any point nearer than a few edges.
-    """
-    from scipy.sparse import csr_matrix
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(verts)
-    nf = len(faces)
-    incidence = csr_matrix((np.ones(3 * nf, dtype=np.int8),
-                            (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(len(verts), nf))
-    out = np.empty(len(points))
-    for s in range(0, len(points), chunk):
-        p = points[s:s + chunk]
-        _, near = tree.query(p, k=min(neighbours, len(verts)))
-        near = near.reshape(len(p), -1)
-        rows, cand = [], []
-        for col in range(near.shape[1]):
-            sub = incidence[near[:, col]]
-            counts = np.diff(sub.indptr)
-            rows.append(np.repeat(np.arange(len(p)), counts))
-            cand.append(sub.indices)
-        rows, cand = np.concatenate(rows), np.concatenate(cand)
-        tri = faces[cand]
-        q = closest_on_triangles(p[rows], verts[tri[:, 0]], verts[tri[:, 1]], verts[tri[:, 2]])
-        dist = np.linalg.norm(q - p[rows], axis=1)
-        best = np.full(len(p), np.inf)
-        np.minimum.at(best, rows, dist)
-        out[s:s + chunk] = best
-    return out
+    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
+    mesh = pv.PolyData(np.asarray(verts, np.float64), cells)
+    cloud = pv.PolyData(np.asarray(points, np.float64)).compute_implicit_distance(mesh)
+    return np.abs(np.asarray(cloud["implicit_distance"]))
 
 
 def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:

@@ -378,28 +378,18 @@ def _distances_after(root, evaluator, verts, faces, simplified, voxel) -> dict:
     vertices and dense face samples; exact where exact.py knows the shape, else |f| / L),
     and the meshed surface's (its vertices before simplifying) to the simplified mesh."""
     from .exact import exact_distance
-    from .geometry import sample_faces
+    from .geometry import exact_distance_to_mesh, sample_faces
 
     before = simplified.pop("marching_vertices")
     points = np.vstack([verts, sample_faces(verts, faces, 50_000, seed=0)]).astype(np.float64)
     exact = exact_distance(root)
     to_sdf = (np.abs(exact(points)) if exact
               else np.abs(evaluator.points(points)) / root.lipschitz())
-    back = _implicit_distance(before.astype(np.float64), verts, faces)
+    back = exact_distance_to_mesh(before.astype(np.float64), verts, faces)
     return {"mesh_to_sdf_voxels": float(np.nanmax(to_sdf)) / voxel,
             "meshed_surface_to_mesh_voxels": float(back.max()) / voxel,
             "hausdorff_to_sdf_voxels": max(float(np.nanmax(to_sdf)), float(back.max())) / voxel,
             "error_bound_voxels": simplified["error_bound"] / voxel}
-
-
-def _implicit_distance(points, verts, faces) -> np.ndarray:
-    """Exact distance from points to a triangle mesh (VTK's cell locator)."""
-    import pyvista as pv
-
-    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
-    mesh = pv.PolyData(np.asarray(verts, np.float64), cells)
-    cloud = pv.PolyData(points).compute_implicit_distance(mesh)
-    return np.abs(np.asarray(cloud["implicit_distance"]))
 
 
 def _bounds(verts, sink):

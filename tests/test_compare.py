@@ -124,11 +124,11 @@ def test_compare_command_writes_the_picture_and_report(tmp_path, capsys):
 
 
 def test_distances_to_a_mesh_with_zero_area_triangles_stay_finite():
-    from sdfmesh.geometry import distance_to_mesh
+    from sdfmesh.geometry import exact_distance_to_mesh
 
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.5, 0, 0], [2, 0, 0]], dtype=float)
     faces = np.array([[0, 1, 2], [0, 3, 1], [1, 4, 4]])  # two degenerate: collinear, repeated
     points = np.array([[0.5, -1.0, 0.0], [3.0, 0.0, 0.0], [0.2, 0.2, 0.5]])
-    d = distance_to_mesh(points, verts, faces, neighbours=5)
+    d = exact_distance_to_mesh(points, verts, faces)
     assert np.all(np.isfinite(d))
     assert d == pytest.approx([1.0, 1.0, 0.5])
