@@ -9,58 +9,17 @@
 // (keep_sample, next_omega) and checked: a step is kept only where the new ball reaches back
 // to the last one, so that every point passed lies in some free ball.
 //
-// One work-item traces a 4 x 4 tile of pixels as one packet of LANES = 16 rays:
+// One work-item traces a TILE x TILE tile of pixels as one packet of LANES rays:
 // every step evaluates scene_sdf() on 16 points at once, which PoCL turns into
 // SIMD code.  Lanes that are done are masked, and the packet stops when all of
 // them are.  A compact tile keeps the 16 rays close, so they finish together.
 
-// -- settings: sdfmesh/render.py packs them in this order ---------------------
-#define S_ORIGIN 0       // camera position (3)
-#define S_FORWARD 3      // unit view direction (3)
-#define S_RIGHT 6        // right * tan(fov / 2) * aspect (3)
-#define S_UP 9           // up * tan(fov / 2) (3)
-#define S_BOX_LO 12      // rays are clipped to this box (3); may be infinite
-#define S_BOX_HI 15      // (3)
-#define S_MAX_DIST 18    // no ray goes further than this
-#define S_INV_L 19       // 1 / Lipschitz bound: the step is d / L
-#define S_HIT_TOL 20     // a hit is d < HIT_TOL * t ...
-#define S_MIN_TOL 21     // ... or d < MIN_TOL near the camera
-#define S_AMBIENT 22
-#define S_DIFFUSE 23
-#define S_SPECULAR 24
-#define S_SHININESS 25
-#define S_SOFTNESS 26    // k in the soft shadow min(k h / t)
-#define S_REFLECT 27     // reflection coefficient
-#define S_AO_STRENGTH 28
-#define S_AO_DIST 29     // AO samples reach this far along the normal
-#define S_TEX_STRENGTH 30
-#define S_TEX_FREQ 31
-#define S_TEX_GAIN 32
-#define S_COLOR 33       // linear base colour (3)
-#define S_BACKGROUND 36  // linear background colour (3)
-#define S_RELAX 39       // largest over-relaxation factor omega of a step (1: none)
-#define S_INV_L_FAR 40   // 1 / Lipschitz bound of scene_far
-#define S_NEAR 41        // below this free radius from scene_far, scene_sdf is evaluated too
-
-#define I_WIDTH 0
-#define I_HEIGHT 1
-#define I_MAX_STEPS 2
-#define I_SHADOWS 3      // 0 none, 1 hard, 2 soft
-#define I_BOUNCES 4      // reflection depth
-#define I_AO 5           // 0 off, 1 on
-#define I_TEX_OCTAVES 6  // 0: no lighting texture
-#define I_TEX_SEED 7
-#define I_SUPERSAMPLE 8  // n: n x n sub-pixels
-#define I_LIGHTS 9       // number of lights
-#define I_REFINE 10      // 1: move hits onto f = 0 (refine_hit); 0 for a distance estimate
-
-#define LIGHT_STRIDE 8   // kind (0 direction, 1 point), x, y, z, r, g, b, casts shadows (0/1)
-
-// Per-pixel status, as render.py reads it.
-#define ST_MISS 0
-#define ST_HIT 1
-#define ST_OUT_OF_STEPS 2
-#define ST_STARTED_INSIDE 4  // a flag: the ray began inside the solid
+// -- settings: sdfmesh/render.py lays them out and packs them ---------------------
+// S (reals), I (ints) and the light rows are read at offsets the build defines:
+// S_ORIGIN, ..., I_WIDTH, ... (render.SETTINGS, render.INTEGERS), LIGHT_STRIDE, the
+// per-pixel status codes ST_MISS, ST_HIT, ST_OUT_OF_STEPS, ST_STARTED_INSIDE (a flag)
+// and TILE (a tile is TILE x TILE pixels, TILE * TILE = LANES).  See render.py for
+// what each slot holds.
 
 typedef struct { vreal x, y, z; } v3;
 
@@ -469,9 +428,9 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
                      __global const int *I, __global const real *lights,
                      __global const real *F, __global const float *t_free) {
     int width = I[I_WIDTH], height = I[I_HEIGHT], n = I[I_SUPERSAMPLE];
-    real t_tile = t_free[get_global_id(1) * ((width + 3) / 4) + get_global_id(0)];
-    int16 col = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
-    int16 row = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
+    real t_tile = t_free[get_global_id(1) * ((width + TILE - 1) / TILE) + get_global_id(0)];
+    int16 col = (int)get_global_id(0) * TILE + (LANE_INDEX % TILE);
+    int16 row = (int)get_global_id(1) * TILE + (LANE_INDEX / TILE);
     vmask live = (col < width) & (row < height);
     vreal x = convert_vreal(col), y = convert_vreal(row);
 
@@ -511,7 +470,7 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
     vstore16(convert_float16(srgb_encode(sum.z)), 0, lanes_b);
     vstore16(st, 0, lanes_st);
     for (int l = 0; l < LANES; l++) {
-        int c = get_global_id(0) * 4 + (l & 3), r = get_global_id(1) * 4 + (l >> 2);
+        int c = get_global_id(0) * TILE + (l % TILE), r = get_global_id(1) * TILE + (l / TILE);
         if (c >= width || r >= height) continue;
         size_t px = (size_t)r * width + c;
         depth[px] = lanes_t[l];
@@ -528,7 +487,7 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
 // -- cone marching: a tile's rays share their first, empty steps ------------------------
 #define CONE_STEPS 64
 
-// One lane per 4 x 4 tile of pixels (a work-item: 4 x 4 tiles).  Every ray of the
+// One lane per TILE x TILE tile of pixels (a work-item: TILE x TILE tiles).  Every ray of the
 // tile (every sub-pixel too) leaves the camera o within angle of the tile's centre
 // ray c: at the same distance t its point is within t k of c(t), k the largest
 // |d_corner - d_centre| (the chord between unit directions, padded).  A free ball
@@ -540,16 +499,16 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
 __kernel void cone_march(__global float *t_free, __global const real *P,
                          __global const real *F, __global const real *S,
                          __global const int *I) {
-    int tiles_x = (I[I_WIDTH] + 3) / 4, tiles_y = (I[I_HEIGHT] + 3) / 4;
-    int16 tx = (int)get_global_id(0) * 4 + (LANE_INDEX & 3);
-    int16 ty = (int)get_global_id(1) * 4 + (LANE_INDEX >> 2);
+    int tiles_x = (I[I_WIDTH] + TILE - 1) / TILE, tiles_y = (I[I_HEIGHT] + TILE - 1) / TILE;
+    int16 tx = (int)get_global_id(0) * TILE + (LANE_INDEX % TILE);
+    int16 ty = (int)get_global_id(1) * TILE + (LANE_INDEX / TILE);
     vmask live = (tx < tiles_x) & (ty < tiles_y);
-    vreal x0 = convert_vreal(tx * 4), y0 = convert_vreal(ty * 4);
+    vreal x0 = convert_vreal(tx * TILE), y0 = convert_vreal(ty * TILE);
     v3 o = v3load(S + S_ORIGIN);
-    v3 c = ray_direction(x0 + 2, y0 + 2, S, I);
+    v3 c = ray_direction(x0 + TILE / 2, y0 + TILE / 2, S, I);
     vreal k = 0;
     for (int corner = 0; corner < 4; corner++) {
-        v3 e = v3sub(ray_direction(x0 + 4 * (corner & 1), y0 + 4 * (corner >> 1), S, I), c);
+        v3 e = v3sub(ray_direction(x0 + TILE * (corner & 1), y0 + TILE * (corner >> 1), S, I), c);
         k = fmax(k, sqrt(v3dot(e, e)));
     }
     k = k * 1.02f + 1e-6f;  // the largest chord lies at a corner of the tile, to rounding
@@ -568,7 +527,7 @@ __kernel void cone_march(__global float *t_free, __global const real *P,
     float lanes_t[LANES];
     vstore16(convert_float16(fmin(t, t_end)), 0, lanes_t);
     for (int l = 0; l < LANES; l++) {
-        int x = get_global_id(0) * 4 + (l & 3), y = get_global_id(1) * 4 + (l >> 2);
+        int x = get_global_id(0) * TILE + (l % TILE), y = get_global_id(1) * TILE + (l / TILE);
         if (x < tiles_x && y < tiles_y) t_free[y * tiles_x + x] = lanes_t[l];
     }
 }

@@ -30,8 +30,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .checks import is_number
+from .checks import show as _show  # one way to quote a user's value in every message
 from .errors import SceneError
-from .nodes import _show  # one way to quote a user's value in every message
 
 DEFAULT_WIDTH = 800
 DEFAULT_HEIGHT = 600
@@ -267,10 +268,6 @@ def framing_box(root) -> tuple[np.ndarray, np.ndarray, bool]:
 # -- validation shared with the render settings ---------------------------------------
 def _num(v) -> str:
     return str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
-
-
-def is_number(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
 def check_number(value, name: str, error=SceneError) -> float:

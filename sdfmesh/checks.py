@@ -21,7 +21,26 @@ import math
 import numpy as np
 
 from .errors import UsageError
-from .nodes import _fmt, _show as show  # they move here when nodes.py adopts this module
+
+
+def fmt(x: float) -> str:
+    """A bound as a user would write it: 1, not 1.0."""
+    return str(int(x)) if float(x).is_integer() else str(x)
+
+
+def show(value) -> str:
+    """A value as a user wrote it, for error messages."""
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, tuple):
+        return str(list(value))
+    if isinstance(value, np.ndarray):
+        return str(value.tolist())
+    return str(value)
 
 
 def usage(name: str, message: str) -> UsageError:
@@ -43,10 +62,10 @@ def _float(value) -> float:
 
 def _range_text(low, high, low_open: bool) -> str:
     if low is not None and high is not None:
-        return f"in {'(' if low_open else '['}{_fmt(low)}, {_fmt(high)}]"
+        return f"in {'(' if low_open else '['}{fmt(low)}, {fmt(high)}]"
     if low is not None:
-        return f"{'>' if low_open else '>='} {_fmt(low)}"
-    return f"<= {_fmt(high)}"
+        return f"{'>' if low_open else '>='} {fmt(low)}"
+    return f"<= {fmt(high)}"
 
 
 def _in_range(v: float, low, high, low_open: bool) -> bool:

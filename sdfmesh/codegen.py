@@ -272,10 +272,6 @@ class GeneratedSdf:
     files: tuple[str, ...]
 
 
-# Files some node files call into, so they must come first.
-_DEPENDS = {"menger.cl": ("primitives.cl",)}
-
-
 def _emit_function(root: Node, name: str) -> tuple[str, list[float], list[str]]:
     """`vreal <name>(x, y, z, P)` for the tree, its params and the node files it calls."""
     em = Emitter()
@@ -285,11 +281,7 @@ def _emit_function(root: Node, name: str) -> tuple[str, list[float], list[str]]:
                                     f"builds at most {MAX_LINES:,} (PoCL needs minutes beyond). "
                                     "Children of a union of one structure share a loop, so use "
                                     "fewer distinct structures")
-    files: list[str] = []
-    for f in em.files:
-        for dep in _DEPENDS.get(f, ()) + (f,):
-            if dep not in files:
-                files.append(dep)
+    files = list(em.files)  # each node's cl_files name what its files call first
     body = "\n".join(f"    {code}" + (f"  // {comment}" if comment else "")
                      for code, comment in em.lines)
     source = (f"vreal {name}(vreal x, vreal y, vreal z, __global const real *P) {{\n"

@@ -59,13 +59,34 @@ def _closest_on_edges(p, a, b, c):
 def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Distance from each point to the nearest point of the mesh, exact for any triangles
     (VTK's cell locator), for any triangles: a simplified mesh's are large, and a
-    shortcut through the nearest vertices would miss the nearest face."""
+    shortcut through the nearest vertices would miss the nearest face.  Zero-area
+    triangles (VTK's locator can crash on them) are measured here as their edges."""
     import pyvista as pv
 
-    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
-    mesh = pv.PolyData(np.asarray(verts, np.float64), cells)
-    cloud = pv.PolyData(np.asarray(points, np.float64)).compute_implicit_distance(mesh)
-    return np.abs(np.asarray(cloud["implicit_distance"]))
+    points = np.asarray(points, np.float64)
+    verts = np.asarray(verts, np.float64)
+    faces = np.asarray(faces)
+    cross = triangle_cross(verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]])
+    flat = np.linalg.norm(cross, axis=1) <= 1e-12 * max(
+        1.0, float(np.abs(verts).max(initial=0.0))) ** 2
+    best = np.full(len(points), np.inf)
+    if (~flat).any():
+        good = faces[~flat]
+        cells = np.hstack([np.full((len(good), 1), 3), good]).astype(np.int64).ravel()
+        mesh = pv.PolyData(verts, cells)
+        cloud = pv.PolyData(points).compute_implicit_distance(mesh)
+        best = np.abs(np.asarray(cloud["implicit_distance"]))
+    for a, b in ((0, 1), (1, 2), (2, 0)):  # the flat ones' edges, few
+        for t in faces[flat]:
+            best = np.minimum(best, _segment_distance(points, verts[t[a]], verts[t[b]]))
+    return best
+
+
+def _segment_distance(p, a, b):
+    ab = b - a
+    length2 = float(ab @ ab)
+    t = np.clip((p - a) @ ab / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(p))
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
 
 
 def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:

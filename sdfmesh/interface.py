@@ -8,8 +8,10 @@ pyopencl's style ("__global real *out, const int ny, ..."), and bound by name:
 binds them in the declared order, makes each scalar the declared type (`real` is the
 program's precision) and refuses a missing or unknown name.  The constants both
 sides use (LANES) go to every build as -D options (runtime.Runtime.build), so the
-OpenCL sources never restate them.  tests/test_kernels.py builds every declared
-kernel and checks its arguments, names and types, against the declaration.
+OpenCL sources never restate them; one program's own layouts and codes (the
+tracer's render.SETTINGS, render.INTEGERS, STATUS_*) go to its build alike.
+tests/test_kernels.py builds every declared kernel and checks its arguments, names
+and types, against the declaration.
 """
 
 from __future__ import annotations
@@ -179,3 +181,15 @@ SCENE_CONTACTS = KernelInterface.declare("simulate.cl", "scene_contacts", """
     __global const real *radius, __global const real *P,
     const real tolerance, const real normal_eps,
     __global real *nx, __global real *ny, __global real *nz""")
+
+# -- kernels/render.cl: the sphere tracer (render.py; its S/I layouts are render.SETTINGS
+# and render.INTEGERS) -----------------------------------------------------------------
+RENDER = KernelInterface.declare("render.cl", "render", """
+    __global uchar *rgb, __global float *depth, __global float *normals,
+    __global uchar *status, __global const real *P, __global const real *S,
+    __global const int *I, __global const real *lights,
+    __global const real *F, __global const float *t_free""")
+
+CONE_MARCH = KernelInterface.declare("render.cl", "cone_march", """
+    __global float *t_free, __global const real *P, __global const real *F,
+    __global const real *S, __global const int *I""")

@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import reference_noise
+from .checks import fmt as _fmt, show as _show  # scene.py takes _show from here too
 from .errors import SceneError
 
 REQUIRED = object()
@@ -87,25 +88,6 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _fmt(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() else str(x)
-
-
-def _show(value) -> str:
-    """A value as a user wrote it, for error messages."""
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, dict):
-        return "a table"
-    if isinstance(value, tuple):
-        return str(list(value))
-    if isinstance(value, np.ndarray):
-        return str(value.tolist())
-    return str(value)
-
-
 NODE_TYPES: dict[str, type[Node]] = {}
 
 
@@ -121,6 +103,8 @@ class Node:
     params: ClassVar[tuple[Param, ...]] = ()
     min_children: ClassVar[int] = 0
     max_children: ClassVar[int | None] = 0
+    # kernels/nodes/ files the node's code calls, each after the files it calls into
+    # (Menger: primitives.cl, then menger.cl); codegen pastes them in this order.
     cl_files: ClassVar[tuple[str, ...]] = ()
     doc: ClassVar[str] = ""
     origin: str | None = None  # the scene file a root node was read from (scene.py)

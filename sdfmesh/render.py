@@ -40,22 +40,27 @@ from typing import Iterator
 
 import numpy as np
 
-from .camera import (Camera, _show, box_corners, check_count, check_number, check_vec3,
-                     finite_bounds, frame_points, framing_box)
+from . import checks
+from .camera import (Camera, box_corners, check_count, check_number, check_vec3, finite_bounds,
+                     frame_points, framing_box)
+from .checks import show as _show
 from .codegen import generate, generate_far
+from .compiled import CompiledScene
 from .errors import SceneError, UsageError
 from .export import atomic_write, check_output_path
+from .interface import CONE_MARCH, LANES, RENDER, Layout
 from .kernels import read_kernel
-from .meshing import default_memory_budget, format_bytes
+from .memory import MemoryBudgetExceeded, default_memory_budget, format_bytes
 from .nodes import Node
-from .runtime import Runtime, default_runtime, launch
+from .runtime import Runtime, launch
 from .scene import Scene
 
 SHADOW_MODES = ("none", "hard", "soft")
 IMAGE_FORMATS = {".png": "png", ".gif": "gif"}
 MAX_SIDE = 32768            # pixels along either side
 MIN_TOLERANCE_SCALE = 1e-5  # the absolute hit tolerance near the camera, times the scene size
-TILE = 4                    # a work-item traces a TILE x TILE block of pixels (16 lanes)
+TILE = math.isqrt(LANES)    # a work-item traces a TILE x TILE block of pixels, one per lane
+assert TILE * TILE == LANES
 MAX_LIGHTS = 16
 STEPPING = ("bounds", "lipschitz")
 # The largest over-relaxation of a step (kernels/render.cl: next_omega).  Each step is
@@ -65,16 +70,84 @@ PROBE_CELLS = 32            # the default camera probes the SDF on 32^3 points t
 # Bytes per pixel of one render: rgb 3, depth 4, normals 12, status 1.
 BYTES_PER_PIXEL = 20
 
+# -- what kernels/render.cl reads: its offsets and codes go to the build as -D constants ---
+# The settings, packed in this order (Renderer._pack); the kernel reads slot `name` at S_NAME.
+SETTINGS = Layout("S", (
+    ("origin", 3),        # camera position
+    ("forward", 3),       # unit view direction
+    ("right", 3),         # right * tan(fov / 2) * aspect
+    ("up", 3),            # up * tan(fov / 2)
+    ("box_lo", 3),        # rays are clipped to this box; may be infinite
+    ("box_hi", 3),
+    ("max_dist", 1),      # no ray goes further than this
+    ("inv_l", 1),         # 1 / Lipschitz bound: the step is d / L
+    ("hit_tol", 1),       # a hit is d < HIT_TOL * t ...
+    ("min_tol", 1),       # ... or d < MIN_TOL near the camera
+    ("ambient", 1),
+    ("diffuse", 1),
+    ("specular", 1),
+    ("shininess", 1),
+    ("softness", 1),      # k in the soft shadow min(k h / t)
+    ("reflect", 1),       # reflection coefficient
+    ("ao_strength", 1),
+    ("ao_dist", 1),       # AO samples reach this far along the normal
+    ("tex_strength", 1),
+    ("tex_freq", 1),
+    ("tex_gain", 1),
+    ("color", 3),         # linear base colour
+    ("background", 3),    # linear background colour
+    ("relax", 1),         # largest over-relaxation factor omega of a step (1: none)
+    ("inv_l_far", 1),     # 1 / Lipschitz bound of scene_far
+    ("near", 1),          # below this free radius from scene_far, scene_sdf is evaluated too
+))
+# The integer settings, read at I_NAME.
+INTEGERS = Layout("I", (
+    ("width", 1),
+    ("height", 1),
+    ("max_steps", 1),
+    ("shadows", 1),       # SHADOW_MODES.index: 0 none, 1 hard, 2 soft
+    ("bounces", 1),       # reflection depth
+    ("ao", 1),            # 0 off, 1 on
+    ("tex_octaves", 1),   # 0: no lighting texture
+    ("tex_seed", 1),
+    ("supersample", 1),   # n: n x n sub-pixels
+    ("lights", 1),        # number of lights
+    ("refine", 1),        # 1: move hits onto f = 0 (refine_hit); 0 for a distance estimate
+))
+# One row per light: kind (0 direction, 1 point), x, y, z, r, g, b, casts shadows (0/1).
+LIGHT_STRIDE = 8
+# Per-pixel status (RenderResult.status; ST_* in the kernel): the low two bits say how
+# the ray ended, STATUS_STARTED_INSIDE is a flag (the ray began inside the solid).
+STATUS_MISS, STATUS_HIT, STATUS_OUT_OF_STEPS, STATUS_STARTED_INSIDE = 0, 1, 2, 4
+
+
+def build_defines() -> dict[str, int]:
+    """The -D constants kernels/render.cl is built with (besides interface.build_defines)."""
+    return {**SETTINGS.defines(), **INTEGERS.defines(), "LIGHT_STRIDE": LIGHT_STRIDE, "TILE": TILE,
+            "ST_MISS": STATUS_MISS, "ST_HIT": STATUS_HIT, "ST_OUT_OF_STEPS": STATUS_OUT_OF_STEPS,
+            "ST_STARTED_INSIDE": STATUS_STARTED_INSIDE}
+
+
+def program_sources(root: Node, generated=None, far=None) -> list[str]:
+    """What is pasted after root's scene_sdf() for the tracer: the lighting texture's
+    fbm() (unless the scene has it), scene_far (if given) and kernels/render.cl."""
+    generated = generated or generate(root)
+    parts = []
+    if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
+        parts.append(read_kernel("nodes/noise.cl"))
+    if far is not None:
+        parts.append(far.source)
+    parts.append(read_kernel("render.cl"))
+    return parts
+
 
 # -- validation (names each field as render.<field>) -------------------------------------
 def _number_at_least(low, open_=False, high=None):
     def check(value, path):
-        v = check_number(value, path)
-        if (v <= low) if open_ else (v < low):
-            raise SceneError(path, f"must be {'>' if open_ else '>='} {low:g}, got {_show(value)}")
-        if high is not None and v > high:
-            raise SceneError(path, f"must be <= {high:g}, got {_show(value)}")
-        return v
+        check_number(value, path)  # camera's wording for what is not a finite number
+        v = checks.number(value, path, low=low, low_open=open_, error=SceneError)
+        # Each bound on its own, so that the message names the one crossed.
+        return v if high is None else checks.number(value, path, high=high, error=SceneError)
     return check
 
 
@@ -87,9 +160,7 @@ def _whole(low, high):
 
 
 def _boolean(value, path):
-    if not isinstance(value, (bool, np.bool_)):
-        raise SceneError(path, f"must be true or false, got {_show(value)}")
-    return bool(value)
+    return checks.boolean(value, path, error=SceneError)
 
 
 def _colour(value, path):
@@ -354,7 +425,7 @@ class RenderResult:
     rgb: np.ndarray            # (H, W, 3) uint8, sRGB
     depth: np.ndarray          # (H, W) float32: distance along the ray, NaN where nothing was hit
     normals: np.ndarray        # (H, W, 3) float32 unit normals, NaN where nothing was hit
-    status: np.ndarray         # (H, W) uint8, see kernels/render.cl (ST_*)
+    status: np.ndarray         # (H, W) uint8, STATUS_* (kernels/render.cl: ST_*)
     camera: Camera
     settings: RenderSettings
     camera_inside: bool        # the camera is inside the solid (the solid around it is cut away)
@@ -379,8 +450,6 @@ class RenderResult:
         return int(np.count_nonzero((self.status & 3) == STATUS_MISS))
 
 
-STATUS_MISS, STATUS_HIT, STATUS_OUT_OF_STEPS, STATUS_STARTED_INSIDE = 0, 1, 2, 4
-
 
 # -- the renderer -------------------------------------------------------------------------
 class Renderer:
@@ -397,23 +466,17 @@ class Renderer:
             raise UsageError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
         self.root = root
         self.stepping = stepping
-        self.lipschitz = float(root.lipschitz())
-        self.runtime = runtime or default_runtime()
         generated = generate(root)
         self.far = generate_far(root) if stepping == "bounds" else None
-        parts = [generated.source]
-        if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
-            parts.append(read_kernel("nodes/noise.cl"))
-        if self.far is not None:
-            parts.append(self.far.source)
-        parts.append(read_kernel("render.cl"))
-        self.program = self.runtime.build("\n".join(parts))
-        cl = self.runtime.cl
-        self._kernel = cl.Kernel(self.program, "render")  # fetched once: attribute access rebuilds it
-        self._cone = cl.Kernel(self.program, "cone_march") if stepping == "bounds" else None
-        self._params = self._input(generated.params.astype(np.float32))
+        self.compiled = CompiledScene(root, program_sources(root, generated, self.far),
+                                      runtime=runtime, generated=generated,
+                                      defines=build_defines())
+        self.runtime = self.compiled.runtime
+        self.program = self.compiled.program
+        self.lipschitz = self.compiled.lipschitz  # an attribute: tests set it to step recklessly
+        self._params = self.compiled.params
         far_params = self.far.params if self.far is not None else np.zeros(1)
-        self._far_params = self._input(far_params.astype(np.float32))
+        self._far_params = self._input(far_params.astype(self.compiled.real))
         # Over-relaxed steps and cones pay where L > 1 or the distance is an estimate (the
         # rock: 2.5x with the stand-in; the Mandelbulb: 1.4x).  A bound with L = 1 (the
         # sponge) falls at slope ~1 toward its surfaces, where no step can be over-relaxed,
@@ -431,9 +494,7 @@ class Renderer:
         self.centre = (flo + fhi) / 2
 
     def _input(self, array: np.ndarray):
-        cl = self.runtime.cl
-        return cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                         hostbuf=np.ascontiguousarray(array))
+        return self.compiled.input(array)
 
     def render(self, camera: Camera, settings: RenderSettings | None = None) -> RenderResult:
         settings = settings or RenderSettings()
@@ -451,30 +512,33 @@ class Renderer:
                             camera_distance=distance, seconds=clock.perf_counter() - start, **out)
 
     def _run(self, out: dict, s, i, lights, global_size):
-        cl, ctx, queue = self.runtime.cl, self.runtime.context, self.runtime.queue
+        cl, queue = self.runtime.cl, self.runtime.queue
         # Device buffers of their own, copied out: USE_HOST_PTR on NumPy arrays not
         # aligned as the device asks crashed PoCL 3.0 now and then (sampling.py).
         names = ("rgb", "depth", "normals", "status")
-        bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]
-        inputs = [self._input(s), self._input(i), self._input(lights)]
+        bufs = {n: self.compiled.buffer(out[n].nbytes, cl.mem_flags.WRITE_ONLY) for n in names}
+        # Held here until the kernel is done: set_args keeps no reference to a buffer.
+        inputs = {"S": self._input(s), "I": self._input(i), "lights": self._input(lights)}
         t_free = self._cone_march(inputs, global_size)
-        self._kernel.set_args(*bufs[:4], self._params, *inputs, self._far_params, t_free)
-        launch(queue, self._kernel, global_size)  # small work-groups: runtime.local_size
-        for n, b in zip(names, bufs):
-            cl.enqueue_copy(queue, out[n], b)
+        kernel = self.compiled.bind(RENDER, **bufs, **inputs, P=self._params, F=self._far_params,
+                                    t_free=t_free)
+        launch(queue, kernel, global_size)  # small work-groups: runtime.local_size
+        for n in names:
+            cl.enqueue_copy(queue, out[n], bufs[n])
         queue.finish()
 
     def _cone_march(self, inputs, global_size):
         """A device buffer of float32 per tile: how far its rays are free of surface
         (kernels/render.cl: cone_march); zeros without cones."""
-        cl, queue = self.runtime.cl, self.runtime.queue
+        queue = self.runtime.queue
         tiles = global_size[0] * global_size[1]
-        t_free = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, 4 * tiles)
-        if self.cones and self._cone is not None:  # one lane per tile: work-items of 4 x 4 tiles
-            self._cone.set_args(t_free, self._params, self._far_params, inputs[0], inputs[1])
-            launch(queue, self._cone, (-(-global_size[0] // TILE), -(-global_size[1] // TILE)))
+        t_free = self.compiled.buffer(4 * tiles)
+        if self.cones:  # one lane per tile: work-items of TILE x TILE tiles
+            kernel = self.compiled.bind(CONE_MARCH, t_free=t_free, P=self._params,
+                                        F=self._far_params, S=inputs["S"], I=inputs["I"])
+            launch(queue, kernel, (-(-global_size[0] // TILE), -(-global_size[1] // TILE)))
         else:
-            cl.enqueue_fill_buffer(queue, t_free, np.float32(0), 0, 4 * tiles)
+            self.runtime.cl.enqueue_fill_buffer(queue, t_free, np.float32(0), 0, 4 * tiles)
         return t_free
 
     def cone_starts(self, camera: Camera, settings: RenderSettings | None = None) -> np.ndarray:
@@ -484,32 +548,38 @@ class Renderer:
         tolerance = settings.hit_tolerance or default_tolerance(camera, settings.supersample)
         s, i, lights = self._pack(camera, settings, tolerance)
         size = (-(-camera.width // TILE), -(-camera.height // TILE))
-        inputs = [self._input(s), self._input(i)]
+        inputs = {"S": self._input(s), "I": self._input(i)}
         out = np.empty((size[1], size[0]), np.float32)
         self.runtime.cl.enqueue_copy(self.runtime.queue, out, self._cone_march(inputs, size))
         self.runtime.queue.finish()
         return out
 
     def _pack(self, camera: Camera, st: RenderSettings, tolerance: float):
-        """The settings in the order kernels/render.cl reads them (S_*, I_*, lights)."""
+        """The settings as kernels/render.cl reads them: SETTINGS, INTEGERS and the lights."""
         forward, right, up = camera.image_plane()
         pad = 1e-3 * self.radius  # the bounds are tight; keep the surface strictly inside
         lo, hi = self.bounds[0] - pad, self.bounds[1] + pad
         max_distance = st.max_distance or (
             float(np.linalg.norm(np.subtract(camera.position, self.centre))) + 4 * self.radius)
         ao_distance = st.ao_distance or 0.05 * self.radius
-        s = np.concatenate([
-            camera.position, forward, right, up, lo, hi,
-            [max_distance, 1.0 / self.lipschitz, tolerance, MIN_TOLERANCE_SCALE * max(1.0, self.radius),
-             st.ambient, st.diffuse, st.specular, st.shininess, st.softness, st.reflectivity,
-             st.ao_strength, ao_distance, st.texture, st.texture_frequency, 2.0 ** -st.texture_hurst],
-            st.base_color(), st.background, self._stepping_settings()]).astype(np.float32)
+        relax, inv_l_far, near = self._stepping_settings()
+        s = SETTINGS.pack(
+            self.compiled.real, origin=camera.position, forward=forward, right=right, up=up,
+            box_lo=lo, box_hi=hi, max_dist=max_distance, inv_l=1.0 / self.lipschitz,
+            hit_tol=tolerance, min_tol=MIN_TOLERANCE_SCALE * max(1.0, self.radius),
+            ambient=st.ambient, diffuse=st.diffuse, specular=st.specular, shininess=st.shininess,
+            softness=st.softness, reflect=st.reflectivity, ao_strength=st.ao_strength,
+            ao_dist=ao_distance, tex_strength=st.texture, tex_freq=st.texture_frequency,
+            tex_gain=2.0 ** -st.texture_hurst, color=st.base_color(), background=st.background,
+            relax=relax, inv_l_far=inv_l_far, near=near)
         steps = st.max_steps or auto_max_steps(self.lipschitz)
-        i = np.array([camera.width, camera.height, steps, SHADOW_MODES.index(st.shadows),
-                      st.reflection_depth, int(st.ao), st.texture_octaves if st.texture > 0 else 0,
-                      st.texture_seed, st.supersample, len(st.lights), int(self.refine)],
-                     dtype=np.int32)
-        lights = np.zeros((max(1, len(st.lights)), 8), dtype=np.float32)  # no empty buffer
+        i = INTEGERS.pack(
+            np.int32, width=camera.width, height=camera.height, max_steps=steps,
+            shadows=SHADOW_MODES.index(st.shadows), bounces=st.reflection_depth, ao=int(st.ao),
+            tex_octaves=st.texture_octaves if st.texture > 0 else 0, tex_seed=st.texture_seed,
+            supersample=st.supersample, lights=len(st.lights), refine=int(self.refine))
+        # one row a light, and one row with none: no empty buffer
+        lights = np.zeros((max(1, len(st.lights)), LIGHT_STRIDE), dtype=self.compiled.real)
         for row, light in zip(lights, st.lights):
             row[0] = 0 if light.direction is not None else 1
             row[1:4] = light.direction if light.direction is not None else light.position
@@ -546,9 +616,11 @@ def check_image_memory(width: int, height: int, frames: int = 1, budget: int | N
     need = width * height * (BYTES_PER_PIXEL + frames * per_frame_pixel)
     budget = budget or default_memory_budget()
     if need > budget:
-        raise UsageError(f"a {width}x{height} render{f' of {frames} frames' if frames > 1 else ''} "
-                         f"needs about {format_bytes(need)}, more than the memory budget of "
-                         f"{format_bytes(budget)}; use a smaller --width/--height or fewer --frames")
+        of_frames = f" of {frames} frames" if frames > 1 else ""
+        raise MemoryBudgetExceeded(
+            f"a {width}x{height} render{of_frames} needs about {format_bytes(need)}, more than "
+            f"the memory budget of {format_bytes(budget)}; use a smaller --width/--height or "
+            "fewer --frames")
     return need
 
 

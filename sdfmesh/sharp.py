@@ -40,6 +40,7 @@ from functools import cache
 
 import numpy as np
 
+from .interface import EDGE_HERMITE, LANES, SHARP_TRIANGLES
 from .runtime import launch
 
 COS_FLAT = np.cos(np.radians(2.0))  # a triangle whose corners' gradients agree this well
@@ -112,8 +113,9 @@ class HermiteSampler:
         cell = np.empty(max(n, 1), np.int32)
         bent = np.empty(max(n, 1), np.uint8)
         outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, a.nbytes) for a in (cell, bent)]
-        self._triangles.set_args(*outs, *inputs, np.int32(cells[1]), np.int32(cells[2]),
-                                 np.float32(COS_FLAT), np.int32(n))
+        SHARP_TRIANGLES.bind(self._triangles, ev.dtype, cell=outs[0], bent=outs[1],
+                             faces=inputs[0], position=inputs[1], normals=inputs[2], cj=cells[1],
+                             ck=cells[2], cos_flat=COS_FLAT, n=n)
         launch(queue, self._triangles, (-(-n // 64) * 64,))
         cl.enqueue_copy(queue, cell, outs[0])
         cl.enqueue_copy(queue, bent, outs[1])
@@ -149,8 +151,6 @@ class HermiteSampler:
         return out
 
     def _run(self, start, step, fa, fb, gradient_step, steps):
-        from .sampling import LANES
-
         ev = self.evaluator
         cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
         n = len(start)
@@ -161,16 +161,17 @@ class HermiteSampler:
         columns[6, :n], columns[7, :n] = fa, fb
         columns[6, n:], columns[7, n:] = -1, 1  # padding: any bracket
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-        inputs = [cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c)) for c in columns]
-        outs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, padded * np.dtype(real).itemsize)
-                for _ in range(5)]
+        inputs = {name: cl.Buffer(ctx, flags, hostbuf=np.ascontiguousarray(c))
+                  for name, c in zip(("x0", "y0", "z0", "dx", "dy", "dz", "fa", "fb"), columns)}
+        outs = {name: cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, padded * np.dtype(real).itemsize)
+                for name in ("t_out", "gx_out", "gy_out", "gz_out", "kink_out")}
         count = np.zeros(1, np.int32)
         count_b = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=count)
-        self._kernel.set_args(*outs, ev._params, *inputs, real(gradient_step), np.int32(steps),
-                              count_b)
+        EDGE_HERMITE.bind(self._kernel, real, **outs, P=ev._params, **inputs, step=gradient_step,
+                          steps=steps, evaluations=count_b)
         launch(queue, self._kernel, (padded // LANES,))
         result = np.empty((5, padded), real)
-        for row, buf in zip(result, outs):
+        for row, buf in zip(result, outs.values()):
             cl.enqueue_copy(queue, row, buf)
         cl.enqueue_copy(queue, count, count_b)
         ev.evaluations += int(count[0])  # the steps each work-item took, all its lanes

@@ -146,6 +146,17 @@ def _program_source(source: str) -> str:
     scene = codegen.generate(n.Sphere(radius=1.0)).source
     if source in ("sample.cl", "simulate.cl"):
         return scene + "\n" + read_kernel(source)
+    if source == "render.cl":  # as render.Renderer: its -D constants here as a header
+        from sdfmesh import render
+
+        root = n.Displace(n.Sphere(radius=1.0))  # with a scene_far, so that path builds too
+        generated = codegen.generate(root)
+        # The tracer is built in float only (render.Renderer; its masks are float16's), so
+        # the double run checks its arguments in float too.
+        header = "#undef SDF_DOUBLE\n#define SDF_DOUBLE 0\n" + "".join(
+            f"#define {k} {v}\n" for k, v in render.build_defines().items())
+        parts = render.program_sources(root, generated, codegen.generate_far(root))
+        return header + "\n".join([generated.source, *parts])
     raise AssertionError(f"kernels of {source} are declared: say here how their program is put together")
 
 

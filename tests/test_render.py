@@ -15,7 +15,7 @@ import pytest
 from PIL import Image
 
 import sdfmesh
-from sdfmesh import render_cli
+from sdfmesh.cli import render as render_cli
 from sdfmesh.camera import (Camera, bounded_part, box_corners, finite_bounds, frame_bounds,
                             frame_points, framing_box)
 from sdfmesh.errors import SceneError, SdfmeshError, UsageError

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from .. import checks
 from ..camera import Camera
-from ..errors import SceneError, SdfmeshError, UsageError, ValidationError
+from ..errors import SceneError, SdfmeshError, ValidationError
 from ..export import FORMATS
 from ..memory import MemoryBudgetExceeded, default_memory_budget
 
@@ -97,14 +97,10 @@ def export_format(value) -> str:
 
 
 def error_status(e: SdfmeshError) -> int:
-    """400 for a mistake; 413 for a job over the memory budget (mesh_scene's check, with
-    its triangle estimate); 422 for a failed mesh."""
+    """400 for a mistake; 413 for a job over the memory budget (memory.MemoryBudgetExceeded:
+    mesh_scene's check, with its triangle estimate, or an image's); 422 for a failed mesh."""
     if isinstance(e, ValidationError):
         return 422
     if isinstance(e, MemoryBudgetExceeded):
-        return 413
-    # Transitional, until render.py's check_image_memory raises MemoryBudgetExceeded (issue 15,
-    # the render owner's part): its refusal is still a plain UsageError that says so in words.
-    if isinstance(e, UsageError) and "memory budget" in str(e):
         return 413
     return 400
