@@ -102,7 +102,11 @@ def run(args) -> int:
     if not args.quiet:
         r = result.report
         state = "closed manifold" if check.manifold else "NOT a closed manifold: " + "; ".join(check.problems)
-        print(f"wrote {out}: {check.triangles:,} triangles, {state}, genus {check.genus}, "
+        simplified = r.get("simplified")
+        smaller = (f" (simplified from {simplified['triangles_before']:,}, measured within "
+                   f"{simplified['hausdorff_to_sdf_voxels']:.3g} voxel of the surface)"
+                   if simplified and "hausdorff_to_sdf_voxels" in simplified else "")
+        print(f"wrote {out}: {check.triangles:,} triangles{smaller}, {state}, genus {check.genus}, "
               f"{check.components} component(s), volume {check.volume:.6g}, "
               f"{r['timings']['total']:.2f} s, peak memory {format_bytes(r['peak_memory_bytes'])}"
               + (f"; report {args.report}" if args.report else ""))
