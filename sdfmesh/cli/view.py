@@ -44,7 +44,10 @@ def run(args) -> int:
     state = ViewState(args.scene, args.set, limits, start_worker=False)
     server = make_server(state, args.host, args.port)
     state.worker.start()
-    threading.Thread(target=state.warm_up, name="sdfmesh-warm-up", daemon=True).start()
+    stop = threading.Event()
+    warm = threading.Thread(target=state.warm_up, kwargs={"stop": stop}, name="sdfmesh-warm-up",
+                            daemon=True)
+    warm.start()
     if not args.quiet:
         print(f"sdfmesh view: serving {state.scene.source} at {server.url}  (Ctrl-C stops)",
               flush=True)
@@ -54,6 +57,10 @@ def run(args) -> int:
         if not args.quiet:
             print("sdfmesh view: stopped", file=sys.stderr)
     finally:
+        # An OpenCL call still running when the interpreter exits aborts the process:
+        # the warm-up stops after its current frame, and is waited for.
+        stop.set()
+        warm.join()
         server.server_close()
         state.close()
     return 0

@@ -128,17 +128,20 @@ class ViewState:
             result = self._renderer_for(scene.root).render(camera, settings)
         return png_bytes(result.rgb), result.seconds
 
-    def warm_up(self, widths=DRAFT_WARM_WIDTHS):
+    def warm_up(self, widths=DRAFT_WARM_WIDTHS, stop=None):
         """Build the scene's program and let the OpenCL driver prepare the work-group
         shapes of the page's drafts, before the page asks: PoCL compiles each new
         work-group size on first use (about 0.4 s each here), which would otherwise stall
-        the first drag.  Tiny frames, one at a time, under the render lock."""
+        the first drag.  Tiny frames, one at a time, under the render lock; `stop` (an
+        Event) ends it between frames."""
         from ..render import make_camera
 
         camera = make_camera(self.scene.root, {**self.view, "width": VIEW_WIDTH,
                                                "height": VIEW_HEIGHT})
         settings = replace(self.settings, shadows="none", reflection_depth=0, ao=False)
         for width in widths:
+            if stop is not None and stop.is_set():
+                return
             small = replace(camera, width=width, height=max(1, width * 3 // 4))
             with self._render_lock:
                 self._renderer_for(self.scene.root).render(small, settings)
