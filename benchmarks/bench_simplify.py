@@ -141,13 +141,6 @@ def compact(vertices, faces):
     return np.asarray(vertices, np.float64)[used], inverse.reshape(-1, 3)
 
 
-def polydata(vertices, faces):
-    import pyvista as pv
-
-    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
-    return pv.PolyData(np.asarray(vertices, np.float64), cells)
-
-
 def surface_samples(vertices, faces, per_face, seed=0):
     rng = np.random.default_rng(seed)
     a, b, c = (vertices[faces[:, k]] for k in range(3))
@@ -159,24 +152,14 @@ def surface_samples(vertices, faces, per_face, seed=0):
                            inside.reshape(-1, 3)])
 
 
-def distance_to(points, vertices, faces):
-    """Unsigned exact distance from each point to the triangle mesh (VTK)."""
-    import vtk
-    from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-
-    function = vtk.vtkImplicitPolyDataDistance()
-    function.SetInput(polydata(vertices, faces))
-    out = vtk.vtkDoubleArray()
-    function.FunctionValue(numpy_to_vtk(np.ascontiguousarray(points, np.float64), deep=1), out)
-    return np.abs(vtk_to_numpy(out))
-
-
 def hausdorff(v1, f1, v2, f2, samples=1_000_000):
-    """Both ways, from about `samples` points on each mesh."""
+    """Both ways, from about `samples` points on each mesh (exact distances, VTK)."""
+    from sdfmesh.geometry import exact_distance_to_mesh
+
     per1 = max(1, int(np.ceil(samples / max(len(f1), 1))) - 3)
     per2 = max(1, int(np.ceil(samples / max(len(f2), 1))) - 3)
-    forward = distance_to(surface_samples(v1, f1, min(per1, 64)), v2, f2).max()
-    backward = distance_to(surface_samples(v2, f2, min(per2, 64), seed=1), v1, f1).max()
+    forward = exact_distance_to_mesh(surface_samples(v1, f1, min(per1, 64)), v2, f2).max()
+    backward = exact_distance_to_mesh(surface_samples(v2, f2, min(per2, 64), seed=1), v1, f1).max()
     return max(forward, backward)
 
 

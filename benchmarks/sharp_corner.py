@@ -16,10 +16,10 @@ def draw(verts, faces, size=(520, 440)):
     import pyvista as pv
 
     from sdfmesh.compare import _offscreen_vtk
+    from sdfmesh.geometry import polydata
 
     _offscreen_vtk()
-    cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64)
-    mesh = pv.PolyData(np.asarray(verts, np.float64), cells.ravel())
+    mesh = polydata(verts, faces)
     plotter = pv.Plotter(off_screen=True, window_size=size)
     plotter.set_background((0.09, 0.09, 0.11))
     plotter.add_mesh(mesh, color=(0.85, 0.72, 0.55), show_edges=True, edge_color=(0.25, 0.2, 0.15),

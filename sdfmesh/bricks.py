@@ -356,7 +356,7 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     local = node.astype(np.float64)
     local[rows, axis] += t
     triangles = worker.hermite.triangles(faces, local, normals, cells)
-    mesh = sharp.sharpen(sampled, node, axis, faces, t, normals, order=keys, surface=surface,
+    mesh = sharp.sharpen(sampled, node, axis, faces, local, normals, order=keys, surface=surface,
                          triangles=triangles, kink=kink, distance=distance)
     problems = sharp.check_fans(mesh, len(node), cells)
     if problems:  # the construction's premises: a bug, never the user's input

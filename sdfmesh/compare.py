@@ -21,7 +21,7 @@ import numpy as np
 
 from .camera import Camera
 from .exact import exact_distance
-from .geometry import exact_distance_to_mesh, project_to_surface, sample_faces
+from .geometry import exact_distance_to_mesh, polydata, project_to_surface, sample_faces
 from .render import RenderResult, RenderSettings, linear_to_srgb8
 from .sampling import Evaluator
 
@@ -53,10 +53,7 @@ def _offscreen_vtk():
 
 def _polydata(verts, faces):
     _offscreen_vtk()
-    import pyvista as pv
-
-    cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces.astype(np.int64)]).ravel()
-    return pv.PolyData(np.asarray(verts, dtype=np.float64), cells)
+    return polydata(verts, faces)
 
 
 def _plotter(camera: Camera):

@@ -56,6 +56,15 @@ def _closest_on_edges(p, a, b, c):
     return best
 
 
+def polydata(verts: np.ndarray, faces: np.ndarray):
+    """The mesh as a pyvista PolyData of triangles."""
+    import pyvista as pv
+
+    cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64),
+                       np.asarray(faces).astype(np.int64)]).ravel()
+    return pv.PolyData(np.asarray(verts, dtype=np.float64), cells)
+
+
 def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Distance from each point to the nearest point of the mesh, exact for any triangles
     (VTK's cell locator), for any triangles: a simplified mesh's are large, and a
@@ -71,10 +80,7 @@ def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
         1.0, float(np.abs(verts).max(initial=0.0))) ** 2
     best = np.full(len(points), np.inf)
     if (~flat).any():
-        good = faces[~flat]
-        cells = np.hstack([np.full((len(good), 1), 3), good]).astype(np.int64).ravel()
-        mesh = pv.PolyData(verts, cells)
-        cloud = pv.PolyData(points).compute_implicit_distance(mesh)
+        cloud = pv.PolyData(points).compute_implicit_distance(polydata(verts, faces[~flat]))
         best = np.abs(np.asarray(cloud["implicit_distance"]))
     for a, b in ((0, 1), (1, 2), (2, 0)):  # the flat ones' edges, few
         for t in faces[flat]:

@@ -271,7 +271,9 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                                                 check, memory)
         if simplified is not None:
             _check_kept_topology(mesh_check, simplified)
-            simplified.update(_distances_after(root, evaluator, verts, faces, simplified, grid.h))
+            simplified.update(_distances_after(root, evaluator, verts, faces,
+                                               streamed.surface_sample, simplified["error_bound"],
+                                               grid.h))
         max_value = (float(np.abs(evaluator.points(verts)).max()) if changed and len(verts)
                      else streamed.max_value)
         vertex_error = max_value / root.lipschitz() / grid.h
@@ -359,8 +361,7 @@ def _simplify_whole(verts, faces, streamed, tolerance):
     info = {"triangles_before": int(streamed.triangles_meshed), "triangles_bricks": int(len(faces)),
             "triangles_after": int(len(out.faces)), "error_bound": out.info["error_bound"],
             "genus_before": None if top is None else top.genus,
-            "components_before": None if top is None else top.components,
-            "marching_vertices": streamed.surface_sample}
+            "components_before": None if top is None else top.components}
     return (np.ascontiguousarray(out.vertices, dtype=np.float32),
             np.ascontiguousarray(out.faces, dtype=np.int32), info)
 
@@ -373,14 +374,13 @@ def _check_kept_topology(check, simplified):
             check.problems.append(f"simplification changed the {name} from {before} to {after}")
 
 
-def _distances_after(root, evaluator, verts, faces, simplified, voxel) -> dict:
+def _distances_after(root, evaluator, verts, faces, before, error_bound, voxel) -> dict:
     """Measured after simplifying: the mesh's distance to the SDF's surface (at its
     vertices and dense face samples; exact where exact.py knows the shape, else |f| / L),
     and the meshed surface's (its vertices before simplifying) to the simplified mesh."""
     from .exact import exact_distance
     from .geometry import exact_distance_to_mesh, sample_faces
 
-    before = simplified.pop("marching_vertices")
     points = np.vstack([verts, sample_faces(verts, faces, 50_000, seed=0)]).astype(np.float64)
     exact = exact_distance(root)
     to_sdf = (np.abs(exact(points)) if exact
@@ -389,7 +389,7 @@ def _distances_after(root, evaluator, verts, faces, simplified, voxel) -> dict:
     return {"mesh_to_sdf_voxels": float(np.nanmax(to_sdf)) / voxel,
             "meshed_surface_to_mesh_voxels": float(back.max()) / voxel,
             "hausdorff_to_sdf_voxels": max(float(np.nanmax(to_sdf)), float(back.max())) / voxel,
-            "error_bound_voxels": simplified["error_bound"] / voxel}
+            "error_bound_voxels": error_bound / voxel}
 
 
 def _bounds(verts, sink):

@@ -180,13 +180,14 @@ class HermiteSampler:
 
 
 def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.ndarray,
-            t: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None,
+            local: np.ndarray, normals: np.ndarray, order: np.ndarray, surface=None,
             triangles=None, kink=None, distance=None) -> SharpMesh:
     """The brick's mesh with face and cell points.
 
     samples: the brick's samples with HALO layers around them; node, axis: each
     vertex's grid edge in the brick (first node, axis); faces: marching cubes'
-    triangles; t, normals: the Hermite data per vertex; order: a number per
+    triangles; local, normals: the Hermite data per vertex (its crossing in the brick's
+    voxel coordinates, its unit gradient); order: a number per
     vertex that the neighbouring bricks give the same vertex (its global key),
     so that a shared face is computed from its two vertices in the same order;
     surface(start, end): where segments (brick voxel coordinates) cross f = 0, as a
@@ -199,8 +200,6 @@ def sharpen(samples: np.ndarray, node: np.ndarray, axis: np.ndarray, faces: np.n
     surface.
     """
     cells = np.asarray(samples.shape) - 2 * HALO - 1
-    local = node.astype(np.float64)
-    local[np.arange(len(node)), axis] += t
     signs = samples < 0
 
     n_cells = int(np.prod(cells))
