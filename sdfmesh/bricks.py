@@ -273,7 +273,15 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
 
 
 def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
-    """The second half: the brick's certificate and its volume and area.
+    """The second half: the brick's certificate, its simplification (with a
+    tolerance) and its volume and area."""
+    certify_only(worker, plan, piece)
+    simplify_brick(plan, piece)
+    return measure_brick(worker, plan, piece)
+
+
+def certify_only(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+    """The brick's certificate (and its sharp vertices taken in).
 
     The certificate needs every vertex on a grid edge; without it (scikit-image's
     vertices inside ambiguous cells) the general check judges the whole mesh."""
@@ -289,13 +297,26 @@ def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
     if piece.sharpened is not None:
         _take_sharp(piece)  # and its seam half-edges, split where face points are
     piece.timings["certify"] = time.perf_counter() - clock
-    if plan.tolerance > 0:
+    return piece
+
+
+def simplify_brick(plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+    """With a tolerance, the certified brick simplified (NumPy only: no OpenCL queue,
+    so it may run on a thread of its own beside the next bricks' kernels)."""
+    if plan.tolerance > 0 and len(piece.faces):
         clock = time.perf_counter()
         _simplify(piece, plan.tolerance)
         piece.timings["simplify"] = time.perf_counter() - clock
+    return piece
+
+
+def measure_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+    """The brick's volume, area and zero-area triangles (the certifier's kernels)."""
+    if not len(piece.faces):
+        return piece
     clock = time.perf_counter()
     piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
-    piece.timings["certify"] += time.perf_counter() - clock
+    piece.timings["certify"] = piece.timings.get("certify", 0.0) + time.perf_counter() - clock
     return piece
 
 

@@ -1070,18 +1070,19 @@ def _flip_one(flat, local, t):
     lengths = [np.sum((p[(k + 1) % 3] - p[k]) ** 2) for k in range(3)]
     k = int(np.argmax(lengths))  # the long edge runs corners[k] -> corners[k+1]
     a, b, m = corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]
-    # The neighbour holds the same edge the other way round: b -> a.
-    for u in range(len(local)):
-        row = local[u]
-        for j in range(3):
-            if row[j] == b and row[(j + 1) % 3] == a:
-                x = row[(j + 2) % 3]
-                first, second = np.array([b, m, x]), np.array([m, a, x])
-                if (_doubled_area(*flat[first]) <= 0) or (_doubled_area(*flat[second]) <= 0):
-                    return False
-                local[t], local[u] = first, second
-                return True
-    return False  # the long edge is on the region's boundary: the polygon is not valid
+    # The neighbour holds the same edge the other way round: b -> a (the first
+    # such corner, row by row; a whole-array search, as polygons reach thousands
+    # of triangles).
+    rows, cols = np.nonzero((local == b) & (np.roll(local, -1, axis=1) == a))
+    if not rows.size:
+        return False  # the long edge is on the region's boundary: the polygon is not valid
+    u, j = rows[0], cols[0]
+    x = local[u, (j + 2) % 3]
+    first, second = np.array([b, m, x]), np.array([m, a, x])
+    if (_doubled_area(*flat[first]) <= 0) or (_doubled_area(*flat[second]) <= 0):
+        return False
+    local[t], local[u] = first, second
+    return True
 
 
 def _compact(vertices, faces, face_error) -> Simplified:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import certify
-from .bricks import BrickMesh, BrickPlan
+from .bricks import BrickMesh, BrickPlan, simplify_brick
 from .errors import NothingToMesh, UsageError
 
 
@@ -117,8 +117,10 @@ class Assembler:
         self.face_errors: list[np.ndarray] = []  # simplified bricks' distance bounds, in order
         self.surface_samples: list[np.ndarray] = []  # and some of their vertices from before
         self.triangles_meshed = 0  # before simplification
+        self.bricks_added = 0
 
     def add(self, piece: BrickMesh | None, elsewhere: bool = False):
+        self.bricks_added += 1
         if piece is None:  # not sampled: it could hold no surface
             return
         if elsewhere:
@@ -185,27 +187,48 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
                 progress=None, sink=None) -> StreamedMesh:
     """Mesh every brick of the plan with a bricks.BrickMesher and weld them.
 
-    Two bricks are in flight: while one is certified and welded here, the next
-    is sampled and meshed on a second thread (the kernels, VTK and most NumPy
-    calls release the GIL), so neither core waits for the other's stage.
+    Bricks go through stages on threads of their own, so that no core waits for
+    another's stage (the kernels, VTK and most NumPy calls release the GIL):
+    while one brick is certified and welded here, the next is sampled and meshed
+    on a second thread and, with a tolerance, the one before is simplified on a
+    third (the longest stage then; NumPy alone, no OpenCL queue).  At most three
+    bricks are in flight; they are welded in order, so the mesh is the same.
     """
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    from .bricks import certify_brick, sample_and_mesh
+    from .bricks import certify_only, measure_brick, sample_and_mesh
 
     indices = list(range(len(plan)) if indices is None else indices)
     total = len(indices)
     assembler = Assembler(total, triangles_hint, sink)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as pool:
-        ahead = pool.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
+    simplifying = deque()  # (future) of certified bricks, in order
+
+    def weld_oldest():
+        piece = simplifying.popleft().result()
+        assembler.add(None if piece is None else measure_brick(worker, plan, piece))
+        if progress:
+            progress(assembler.bricks_added, total)
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as sampler, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-simplify") as simplifier:
+        ahead = sampler.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
         for n in range(total):
             piece = ahead.result()
             if n + 1 < total:
-                ahead = pool.submit(sample_and_mesh, worker, plan, indices[n + 1])
-            assembler.add(None if piece is None else certify_brick(worker, plan, piece))
-            if progress:
-                progress(n + 1, total)
+                ahead = sampler.submit(sample_and_mesh, worker, plan, indices[n + 1])
+            if piece is not None:
+                certify_only(worker, plan, piece)
+            simplifying.append(simplifier.submit(_simplified, plan, piece))
+            if len(simplifying) > 1:
+                weld_oldest()
+        while simplifying:
+            weld_oldest()
     return assembler.finish()
+
+
+def _simplified(plan: BrickPlan, piece: BrickMesh | None) -> BrickMesh | None:
+    return None if piece is None else simplify_brick(plan, piece)
 
 
 def _number(piece: BrickMesh, numbered: int, seams: _SeamRegistry):
