@@ -37,19 +37,36 @@ def menger_distance(p: np.ndarray, level: int, size: float) -> np.ndarray:
     cell = size / n
     u = (p + size / 2) / cell  # lattice coordinates
     home = np.floor(u).astype(np.int64)
-    offsets = np.indices((3, 3, 3)).reshape(3, -1).T - 1
+    solid_at = _solid_lookup(level)
     outside_best = np.full(len(p), np.inf)
     inside_best = np.full(len(p), np.inf)
-    for off in offsets:
+    for off in np.indices((3, 3, 3)).reshape(3, -1).T - 1:
         c = home + off
-        solid = _solid(c, level)
+        solid = solid_at(c)
         gap = np.maximum(np.maximum(c - u, u - (c + 1)), 0.0)
-        d = np.linalg.norm(gap, axis=1) * cell
-        outside_best = np.where(solid, np.minimum(outside_best, d), outside_best)
-        inside_best = np.where(solid, inside_best, np.minimum(inside_best, d))
-    inside = _solid(home, level)
+        d = np.sqrt(np.einsum("ij,ij->i", gap, gap)) * cell
+        np.minimum(outside_best, d, out=outside_best, where=solid)
+        np.minimum(inside_best, d, out=inside_best, where=~solid)
+    inside = solid_at(home)
     result = np.where(inside, -inside_best, outside_best)
     return np.where(np.abs(result) <= cell, result, np.nan)
+
+
+def _solid_lookup(level: int):
+    """_solid as a table of the lattice and one cell around it, where that is small
+    (level <= 5: 245^3 bytes); a measure of 75,000 points asks 28 times each."""
+    n = 3 ** level
+    if level > 5:
+        return lambda c: _solid(c, level)
+    axis = np.arange(-1, n + 1)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    table = _solid(grid, level).reshape(n + 2, n + 2, n + 2)
+
+    def solid_at(c):
+        inside = np.all((c >= -1) & (c <= n), axis=1)
+        k = np.clip(c, -1, n) + 1
+        return table[k[:, 0], k[:, 1], k[:, 2]] & inside
+    return solid_at
 
 
 def _solid(c: np.ndarray, level: int) -> np.ndarray:
