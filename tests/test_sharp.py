@@ -275,3 +275,20 @@ def test_bricks_with_nothing_bent():
     plain_sphere = mesh_scene(n.Sphere(radius=1.0), resolution=64, brick=16)
     sphere = mesh_scene(n.Sphere(radius=1.0), resolution=64, sharp=True, brick=16)
     assert sphere.report["sharp"]["fan_cells"] == 0 and len(sphere.faces) == len(plain_sphere.faces)
+
+
+@pytest.mark.parametrize("level", [1, 2, 3])
+def test_exact_sponge_distance_matches_its_cubes(level, rng):
+    """exact.py (what compare, bench and the report measure with) against the cubes."""
+    from sdfmesh.exact import menger_distance
+
+    size, cell = 2.0, 2.0 / 3 ** level
+    p = rng.uniform(-1.0 - cell, 1.0 + cell, (3000, 3))
+    got = menger_distance(p, level, size)
+    want = menger_signed_distance(p, level, size)
+    near = np.abs(want) <= cell * 0.999  # within a cell: always answered
+    assert near.sum() > 1000
+    assert np.all(np.isfinite(got[near]))
+    np.testing.assert_allclose(got[near], want[near], atol=1e-12)
+    answered = np.isfinite(got)  # farther answers, where given, are never wrong
+    np.testing.assert_allclose(got[answered], want[answered], atol=1e-12)
