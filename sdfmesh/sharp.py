@@ -330,6 +330,27 @@ def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
 
 def _face_points(edges: _HalfEdges, local, normals, order, cells, signs, single, ids,
                  surface, distance, mixed) -> _FacePoints:
+    """Face points for the half-edges whose ends' gradients turn by more than the
+    flat limit, about half of them: the rest cannot pass the tangent test below
+    (unit gradients 2 degrees apart whose projections into the face are at least 0.2
+    long are at most asin(0.035 / 0.2) = 10 degrees apart there, not 30), so they
+    are left out before the costlier tests."""
+    na, nb = normals[edges.a], normals[edges.b]
+    cosine = np.einsum("ij,ij->i", na, nb) / np.maximum(
+        np.linalg.norm(na, axis=1) * np.linalg.norm(nb, axis=1), 1e-30)
+    turned = np.flatnonzero(~(cosine >= COS_FLAT))
+    some = _HalfEdges(*(x[turned] for x in (edges.triangle, edges.a, edges.b, edges.cell,
+                                            edges.axis, edges.side, edges.slot)))
+    found = _tangent_face_points(some, local, normals, order, cells, signs, single, ids,
+                                 surface, distance, mixed)
+    edge = np.full(len(edges.a), -1)
+    edge[turned] = found.edge
+    found.edge = edge
+    return found
+
+
+def _tangent_face_points(edges: _HalfEdges, local, normals, order, cells, signs, single, ids,
+                         surface, distance, mixed) -> _FacePoints:
     h = len(edges.a)
     none = _FacePoints(np.full(h, -1), np.zeros((0, 3)), np.zeros(0, np.int64),
                        np.zeros(0, bool), np.zeros(0, np.int64))
