@@ -207,31 +207,50 @@ def _child(args: list[str]) -> dict:
 
 
 def sweep(scenes, resolutions, methods, repeat, workdir: Path, log=print) -> list[dict]:
+    """Every (scene, resolution) point, its methods' runs interleaved (run 1 of each
+    method, then run 2 of each, ...), so that a machine that slows down for a while
+    slows every method alike and the ratios hold."""
     records = []
     for key in scenes:
         for res in resolutions:
-            for method in methods:
-                limit = BASELINE_MAX_RESOLUTION.get(key, BASELINE_DEFAULT_MAX)
-                if method in BASELINES and res > limit:
-                    continue
-                if method == "fogleman-sdf" and not fogleman_available():
-                    continue
-                record = _point(key, res, method, repeat, workdir)
+            point = [m for m in methods if _applies(key, res, m)]
+            runs = {m: [] for m in point}
+            failed = {}
+            for i in range(repeat):
+                for method in point:
+                    if method in failed:
+                        continue
+                    try:
+                        runs[method].append(_child(["--point", key, str(res), method,
+                                                    _mesh_file(workdir, key, res, method)
+                                                    if i == 0 else ""]))
+                    except RuntimeError as e:
+                        failed[method] = str(e)
+            for method in point:
+                record = (_record(key, res, method, runs[method], workdir) if method not in failed
+                          else {"scene": key, "resolution": res, "method": method,
+                                "error": failed[method]})
                 records.append(record)
                 log(row(record))
     return records
 
 
-def _point(key, res, method, repeat, workdir: Path) -> dict:
-    mesh_file = str(workdir / f"{key}-{res}-{method.replace('+', '_')}.npz")
-    runs = []
-    for i in range(repeat):
-        try:
-            runs.append(_child(["--point", key, str(res), method, mesh_file if i == 0 else ""]))
-        except RuntimeError as e:
-            return {"scene": key, "resolution": res, "method": method, "error": str(e)}
+def _applies(key, res, method) -> bool:
+    if method in BASELINES and res > BASELINE_MAX_RESOLUTION.get(key, BASELINE_DEFAULT_MAX):
+        return False
+    return method != "fogleman-sdf" or fogleman_available()
+
+
+def _mesh_file(workdir: Path, key, res, method) -> str:
+    return str(workdir / f"{key}-{res}-{method.replace('+', '_')}.npz")
+
+
+def _record(key, res, method, runs, workdir: Path) -> dict:
+    """The median of a method's runs, and its error measured once, outside the timing."""
+    mesh_file = _mesh_file(workdir, key, res, method)
     record = {"scene": key, "resolution": res, "method": method, "runs": len(runs), **runs[0],
               "time": statistics.median(r["time"] for r in runs),
+              "times": [r["time"] for r in runs],
               "sample_time": statistics.median(r["sample_time"] for r in runs),
               "peak": max(r["peak"] for r in runs)}
     try:
@@ -240,6 +259,27 @@ def _point(key, res, method, repeat, workdir: Path) -> dict:
         return {"scene": key, "resolution": res, "method": method, "error": f"measuring: {e}"}
     Path(mesh_file).unlink(missing_ok=True)
     return record
+
+
+def time_ratios(records, against: str = "sdfmesh") -> str:
+    """Each method's time as a multiple of the default's at the same point, run by run
+    (the runs were interleaved) and their median: on a noisy machine the ratio holds
+    better than either time."""
+    lines = []
+    base = {(r["scene"], r["resolution"]): r for r in records
+            if r.get("method") == against and "error" not in r}
+    for r in records:
+        b = base.get((r.get("scene"), r.get("resolution")))
+        if b is None or r is b or "error" in r or not r.get("times"):
+            continue
+        each = [t / u for t, u in zip(r["times"], b["times"])]
+        lines.append(f"- {SCENES[r['scene']][0]}, {r['resolution']}: {r['method']} "
+                     f"{statistics.median(each):.2f}x {against} "
+                     f"(runs: {', '.join(f'{x:.2f}' for x in each)})")
+    if not lines:
+        return ""
+    return f"Time against {against} at the same point (interleaved runs):\n\n" + "\n".join(
+        lines) + "\n"
 
 
 HEADER = ("| scene | resolution | method | time s (median) | peak GiB | M evals/s | triangles | "
@@ -360,6 +400,10 @@ def run(args) -> int:
             "includes manifold3d's child process. Errors measured after the timing.\n")
     stages = [line for line in map(stage_row, records) if line]
     table = HEADER + "\n" + "\n".join(row(r) for r in records) + "\n" + note
+    ratios = time_ratios(records)
+    if ratios:
+        table += "\n" + ratios
+        print(ratios)
     if stages:
         table += "\nStages (seconds; sample, mesh and certify are summed over bricks):\n\n" + (
             STAGE_HEADER + "\n" + "\n".join(stages) + "\n")

@@ -44,7 +44,22 @@ def test_fogleman_sdf_is_left_out_when_it_is_not_installed(tmp_path, monkeypatch
 
     monkeypatch.setattr(bench, "fogleman_available", lambda: False)
     calls = []
-    monkeypatch.setattr(bench, "_point", lambda key, res, method, repeat, work: calls.append(method))
+    monkeypatch.setattr(bench, "_child", lambda args: calls.append(args[3]) or {})
+    monkeypatch.setattr(bench, "_record", lambda key, res, method, runs, work: {})
     monkeypatch.setattr(bench, "row", lambda r: "")
     bench.sweep(["sphere"], [24], ["dense", "fogleman-sdf"], 1, tmp_path, log=lambda line: None)
     assert calls == ["dense"]
+
+
+def test_methods_runs_are_interleaved(tmp_path, monkeypatch):
+    """Run 1 of every method, then run 2 of every method: a slow spell hits all alike."""
+    from sdfmesh import bench
+
+    calls, recorded = [], []
+    monkeypatch.setattr(bench, "_child", lambda args: calls.append(args[3]) or {"time": 1.0})
+    monkeypatch.setattr(bench, "_record",
+                        lambda key, res, method, runs, work: recorded.append((method, len(runs))))
+    monkeypatch.setattr(bench, "row", lambda r: "")
+    bench.sweep(["sphere"], [24], ["sdfmesh", "dense"], 2, tmp_path, log=lambda line: None)
+    assert calls == ["sdfmesh", "dense", "sdfmesh", "dense"]
+    assert recorded == [("sdfmesh", 2), ("dense", 2)]
