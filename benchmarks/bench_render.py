@@ -48,26 +48,32 @@ SETUPS = [("primary rays", dict(shadows="none", ao=False, reflection_depth=0)),
 
 class BaselineRenderer(Renderer):
     """This checkout's Renderer over another commit's kernels (render.cl and the node
-    files), for a before/after in one process.  That render kernel takes no stand-in
-    argument and reads only the settings it knew (those come first, in the same order)."""
+    files), for a before/after in one process.  A file the commit did not have is
+    empty: its kernels call nothing in it.  Kernels of before the stand-in and the
+    cones (441b3c0) take neither argument and read only the settings they knew
+    (those come first, in the same order): they are driven as the plain d / L tracer."""
 
     def __init__(self, root, ref: str):
         sources = {}
 
         def old_kernel(name: str) -> str:
             if name not in sources:
-                sources[name] = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:kernels/{name}"],
-                                               check=True, capture_output=True, text=True).stdout
+                shown = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:kernels/{name}"],
+                                       capture_output=True, text=True)
+                sources[name] = shown.stdout if shown.returncode == 0 else ""
             return sources[name]
 
+        self.cones_era = "t_free" in old_kernel("render.cl")  # the current kernel arguments
         saved = codegen.read_kernel, render.read_kernel
         codegen.read_kernel = render.read_kernel = old_kernel
         try:
-            super().__init__(root, stepping="lipschitz")
+            super().__init__(root, stepping="bounds" if self.cones_era else "lipschitz")
         finally:
             codegen.read_kernel, render.read_kernel = saved
 
     def _run(self, out, s, i, lights, global_size):
+        if self.cones_era:
+            return super()._run(out, s, i, lights, global_size)
         cl, ctx, queue = self.runtime.cl, self.runtime.context, self.runtime.queue
         names = ("rgb", "depth", "normals", "status")
         bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out[n].nbytes) for n in names]

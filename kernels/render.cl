@@ -21,6 +21,13 @@
 // and TILE (a tile is TILE x TILE pixels, TILE * TILE = LANES).  See render.py for
 // what each slot holds.
 
+// Every step of every ray runs the code below, so it calls no builtin where an
+// operator will do (nodes/inline_math.cl: PoCL calls builtins out of line, and each
+// call spills all live vectors).  where() is select() in the prelude: here it is
+// the ?: operator, which selects the same lanes (by the sign bit of the mask).
+#undef where
+#define where(mask, a, b) ((mask) ? (a) : (b))
+
 typedef struct { vreal x, y, z; } v3;
 
 inline v3 v3make(vreal x, vreal y, vreal z) { v3 r = {x, y, z}; return r; }
@@ -31,14 +38,14 @@ inline v3 v3scale(v3 a, vreal s) { return v3make(a.x * s, a.y * s, a.z * s); }
 inline v3 v3mul(v3 a, v3 b) { return v3make(a.x * b.x, a.y * b.y, a.z * b.z); }
 inline v3 v3fma(v3 a, vreal s, v3 b) { return v3make(a.x * s + b.x, a.y * s + b.y, a.z * s + b.z); }
 inline vreal v3dot(v3 a, v3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-inline v3 v3normalize(v3 a) { return v3scale(a, rsqrt(fmax(v3dot(a, a), (vreal)1e-30f))); }
+inline v3 v3normalize(v3 a) { return v3scale(a, 1 / vsqrt(vmax(v3dot(a, a), (vreal)1e-30f))); }
 inline v3 v3where(vmask m, v3 a, v3 b) {
     return v3make(where(m, a.x, b.x), where(m, a.y, b.y), where(m, a.z, b.z));
 }
 inline vreal sdf_at(v3 p, __global const real *P) { return scene_sdf(p.x, p.y, p.z, P); }
 
 inline vreal hit_tolerance(vreal t, __global const real *S) {
-    return fmax(S[S_HIT_TOL] * t, (vreal)S[S_MIN_TOL]);
+    return vmax(S[S_HIT_TOL] * t, (vreal)S[S_MIN_TOL]);
 }
 
 // The part [t0, t1] of each ray inside the clip box and the distance limit.
@@ -54,6 +61,21 @@ inline void clip_to_box(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1
     *t1 = far;
 }
 
+// [t0, t1] cut to the ball that holds all of the surface drawn (d a unit vector;
+// render.py: Renderer.surface_ball).  A ray that has left the ball never comes
+// back, so a hard shadow ray ends there instead of at the box's far side (the
+// Mandelbulb's ball is much smaller than its box's corners).  The ball holds the
+// line's points at t = -b +- h, none where h^2 < 0; an infinite radius (no ball)
+// gives h = inf: the whole line.
+inline void clip_to_ball(v3 o, v3 d, __global const real *S, vreal *t0, vreal *t1) {
+    v3 oc = v3sub(o, v3load(S + S_BALL_CENTRE));
+    real radius = S[S_BALL_RADIUS];
+    vreal b = v3dot(oc, d), h2 = b * b - (v3dot(oc, oc) - radius * radius);
+    vreal h = vsqrt(vmax(h2, (vreal)0));
+    *t0 = fmax(*t0, -b - h);
+    *t1 = where(h2 >= 0, fmin(*t1, -b + h), (vreal)-1);
+}
+
 // The free radius r at a sample: scene_far's where it is large enough (then *dist,
 // the SDF, is not evaluated: *evaluated is 0), else the larger of it and f / L
 // (both are free balls).  `force` lanes always evaluate the SDF.
@@ -62,12 +84,12 @@ inline vreal free_radius(v3 p, vreal tol, vmask active, vmask force, __global co
                          vmask *evaluated) {
 #ifdef SCENE_HAS_FAR
     vreal r = scene_far(p.x, p.y, p.z, F) * S[S_INV_L_FAR];
-    vmask need = active & (force | (r < fmax((vreal)S[S_NEAR], tol)));
+    vmask need = active & (force | (r < vmax(tol, (vreal)S[S_NEAR])));
     *evaluated = (vmask)0;
-    if (any(need)) {  // the SDF for all lanes: one SIMD evaluation costs the same
+    if (vany(need)) {  // the SDF for all lanes: one SIMD evaluation costs the same
         *dist = sdf_at(p, P);
         *evaluated = active;
-        r = fmax(r, *dist * S[S_INV_L]);
+        r = vmax(r, *dist * S[S_INV_L]);
     }
     return r;
 #else
@@ -92,8 +114,8 @@ inline vmask keep_sample(vreal t, vreal r, vreal t_base, vreal r_base, vreal ome
 // A step that would leave [t, t1] unchecked is not over-relaxed: the sample past t1
 // is never taken, so the ray ends on what the ball at t certifies.
 inline vreal next_omega(vreal t, vreal r, vreal t_base, vreal r_base, real relax, vreal t1) {
-    vreal slope = fmax((r_base - r) / fmax(t - t_base, (vreal)1e-30f), (vreal)0);
-    vreal omega = clamp(0.95f * 2 / (1 + slope), (vreal)1, (vreal)relax);
+    vreal slope = vmax((r_base - r) / vmax(t - t_base, (vreal)1e-30f), (vreal)0);
+    vreal omega = vmax(vmin(0.95f * 2 / (1 + slope), (vreal)relax), (vreal)1);
     return where(t + omega * r < t1, omega, (vreal)1);
 }
 
@@ -117,7 +139,7 @@ inline march_end trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first
     vmask inside = (vmask)0;
     vreal f_hit = 0, t_out = t, f_out = 0, t_prev = t, f_prev = 0;
     vreal t_base = t, r_base = 0, omega = 1;
-    for (int i = 0; i < max_steps && any(active); i++) {
+    for (int i = 0; i < max_steps && vany(active); i++) {
         v3 q = v3fma(d, t, o);
         vreal tol = hit_tolerance(t, S);
         vreal dist = 0;
@@ -145,7 +167,7 @@ inline march_end trace(v3 o, v3 d, vreal t, vreal t1, vmask live, int exit_first
         vmask back = active & ~kept;  // overshot: back to what the last ball certifies
         vmask ahead = active & kept & ~inside;
         vreal omega_next = where(ahead, next_omega(t, r, t_base, r_base, relax, t1), (vreal)1);
-        vreal t_next = where(inside, t + fmax(fabs(dist), tol) * inv_l,
+        vreal t_next = where(inside, t + vmax(vabs(dist), tol) * inv_l,
                              where(back, t_base + r_base, t + omega_next * r));
         t_base = where(ahead, t, where(inside & active, t_next, t_base));
         r_base = where(ahead, r, where(inside & active, (vreal)0, r_base));
@@ -172,7 +194,7 @@ inline vreal probe_after(vreal a, vreal fa, vreal ap, vreal fap, real inv_l,
                          __global const real *S) {
     vreal safe = a + fa * inv_l + hit_tolerance(a, S);
     vreal aimed = a + fa * (a - ap) / (fap - fa);
-    return where((fap > fa) & (a > ap), fmin(aimed, safe), safe);
+    return where((fap > fa) & (a > ap), vmin(aimed, safe), safe);
 }
 
 // Move each hit onto f = 0.  The march stops up to a tolerance in front of the
@@ -202,12 +224,12 @@ inline vreal refine_hit(v3 o, v3 d, march_end m, vmask hit, vreal t1,
     vreal wa = fa, wb = fb;
     vmask kept_a = (vmask)0, kept_b = (vmask)0;
     vmask busy = probing | bracketed;
-    for (int i = 0; i < REFINE_STEPS && any(busy); i++) {
+    for (int i = 0; i < REFINE_STEPS && vany(busy); i++) {
         // wa > 0 >= wb on a bracket; the floor keeps idle lanes (wa = wb) free of NaN.
-        vreal secant = clamp(a + (b - a) * (wa / fmax(wa - wb, (vreal)1e-30f)), a, b);
+        vreal secant = vmin(vmax(a + (b - a) * (wa / vmax(wa - wb, (vreal)1e-30f)), a), b);
         vreal tm = where(probing, probe_after(a, fa, ap, fap, inv_l, S), secant);
         vreal fm = sdf_at(v3fma(d, tm, o), P);
-        vmask on = busy & (fabs(fm) < REFINE_EPS * hit_tolerance(tm, S));
+        vmask on = busy & (vabs(fm) < REFINE_EPS * hit_tolerance(tm, S));
         t = where(on, tm, t);
         landed |= on;
         vmask front = busy & ~on & (fm > 0), past = busy & ~on & ~(fm > 0);
@@ -266,29 +288,30 @@ inline vreal light_visibility(v3 p, v3 l, vreal t1, vmask live, vreal seen_tol,
     vreal t = hit_tolerance((vreal)0, S);
     vreal b0, b1;
     clip_to_box(p, l, S, &b0, &b1);
+    if (!soft) clip_to_ball(p, l, S, &b0, &b1);  // a penumbra may lie outside the ball
     t1 = fmin(t1, b1);
     vmask active = live & (t < t1);
     vreal t_base = t, r_base = 0, omega = 1;
-    for (int i = 0; i < max_steps && any(active); i++) {
-        vreal tol = fmax(hit_tolerance(t, S), seen_tol);
+    for (int i = 0; i < max_steps && vany(active); i++) {
+        vreal tol = vmax(hit_tolerance(t, S), seen_tol);
         vreal h = 0;
         vmask evaluated;
         vreal r = free_radius(v3fma(l, t, p), tol, active, i == 0 ? active : (vmask)0, P, F, S,
                                &h, &evaluated);
         if (i == 0) {  // never blocked by the surface the ray leaves: half its value here at most
-            seen_tol = fmin(seen_tol, 0.5f * h);
-            tol = fmax(hit_tolerance(t, S), seen_tol);
+            seen_tol = vmin(0.5f * h, seen_tol);
+            tol = vmax(hit_tolerance(t, S), seen_tol);
         }
         vmask kept = active & keep_sample(t, r, t_base, r_base, omega);
         vmask blocked = kept & evaluated & (h < tol);
         lit = where(blocked, (vreal)0, lit);
-        if (soft) lit = where(kept, fmin(lit, k * r / t), lit);
+        if (soft) lit = where(kept, vmin(k * r / t, lit), lit);
         active &= ~blocked;
         vmask back = active & ~kept;
         vmask ahead = active & kept;
         vreal omega_next = where(ahead, next_omega(t, r, t_base, r_base, relax, t1), (vreal)1);
-        vreal t_next = where(back, t_base + fmax(r_base, (vreal)min_step),
-                             t + omega_next * fmax(r, (vreal)min_step));
+        vreal t_next = where(back, t_base + vmax(r_base, (vreal)min_step),
+                             t + omega_next * vmax(r, (vreal)min_step));
         t_base = where(ahead, t, t_base);
         r_base = where(ahead, r, r_base);
         omega = where(active, omega_next, omega);
@@ -306,7 +329,7 @@ inline vreal ambient_occlusion(v3 p, v3 n, __global const real *P, __global cons
     for (int i = 1; i <= 5; i++) {
         real h = reach * i / 5;
         vreal d = sdf_at(v3fma(n, (vreal)h, p), P);
-        missing += weight * fmax((vreal)h - d, (vreal)0);
+        missing += weight * vmax((vreal)h - d, (vreal)0);
         total += weight * h;
         weight *= 0.6f;
     }
@@ -346,12 +369,12 @@ inline v3 shade(v3 p, v3 n, v3 d, vreal t, vmask live, __global const real *P,
         }
         vreal facing = fmax(v3dot(n, l), (vreal)0);
         vmask lit = live & (facing > 0);
-        if (!any(lit)) continue;
+        if (!vany(lit)) continue;
         vreal seen = (I[I_SHADOWS] && light[7] != 0) ? light_visibility(start, l, reach, lit, hit_tolerance(t, S), P, F, S, I[I_SHADOWS] == 2,
                                                      I[I_MAX_STEPS])
                                   : (vreal)1;
         v3 half_way = v3normalize(v3sub(l, d));
-        vreal spec = where(lit, pow(fmax(v3dot(n, half_way), (vreal)0), (vreal)S[S_SHININESS]),
+        vreal spec = where(lit, vpow(vmax(v3dot(n, half_way), (vreal)0), S[S_SHININESS]),
                            (vreal)0);
         vreal strength = seen * texture;
         v3 diffuse = v3scale(base, S[S_DIFFUSE] * facing);
@@ -362,9 +385,22 @@ inline v3 shade(v3 p, v3 n, v3 d, vreal t, vmask live, __global const real *P,
     return colour;
 }
 
+// The 8-bit code of sRGB value c in [0, 1], rounded to nearest (even on a tie, as
+// convert_uchar_sat_rte): adding 1.5 * 2^23 (2^52 in double) leaves no fraction
+// bits.  For all lanes at once; the builtin is a call per pixel and channel.
+#if SDF_DOUBLE
+#define ROUNDING_SHIFT 0x1.8p52
+#else
+#define ROUNDING_SHIFT 0x1.8p23f
+#endif
+inline int16 srgb_byte(vreal c) {
+    vreal v = vmin(vmax(c * 255, (vreal)0), (vreal)255);
+    return VCONVERT((v + ROUNDING_SHIFT) - ROUNDING_SHIFT, int16);
+}
+
 inline vreal srgb_encode(vreal c) {
-    c = clamp(c, (vreal)0, (vreal)1);
-    return where(c <= 0.0031308f, 12.92f * c, 1.055f * pow(c, (vreal)(1 / 2.4f)) - 0.055f);
+    c = vmin(vmax(c, (vreal)0), (vreal)1);
+    return where(c <= 0.0031308f, 12.92f * c, 1.055f * vpow(c, 1 / 2.4f) - 0.055f);
 }
 
 // The unit direction of the camera ray through pixel-space position (px, py).
@@ -392,14 +428,15 @@ inline v3 radiance(vreal px, vreal py, vmask live, real t_free, __global const r
     for (int bounce = 0; bounce <= bounces; bounce++) {
         vreal t0, t1;
         clip_to_box(o, d, S, &t0, &t1);
+        clip_to_ball(o, d, S, &t0, &t1);
         if (bounce == 0) t0 = fmax(t0, (vreal)t_free);
         vmask hit, stuck, inside = (vmask)0;
         march_end end = trace(o, d, t0, t1, live, bounce == 0, P, F, S, I[I_MAX_STEPS], &hit, &stuck,
                               &inside);
         // Depth, normal, shadow rays and reflections all start from the refined point.
-        vreal t = (I[I_REFINE] && any(hit)) ? refine_hit(o, d, end, hit, t1, P, S) : end.t;
+        vreal t = (I[I_REFINE] && vany(hit)) ? refine_hit(o, d, end, hit, t1, P, S) : end.t;
         v3 p = v3fma(d, t, o);
-        v3 n = any(hit) ? surface_normal(p, hit_tolerance(t, S), P) : v3make(0, 0, 0);
+        v3 n = vany(hit) ? surface_normal(p, hit_tolerance(t, S), P) : v3make(0, 0, 0);
         if (bounce == 0) {
             *t_hit = t;
             *normal = n;
@@ -408,7 +445,7 @@ inline v3 radiance(vreal px, vreal py, vmask live, real t_free, __global const r
         }
         vmask missed = live & ~hit;
         colour = v3add(colour, v3scale(background, where(missed, weight, (vreal)0)));
-        if (!any(hit)) break;
+        if (!vany(hit)) break;
         // A surface keeps (1 - k) of what reaches it and reflects k, except at the
         // last bounce, which keeps everything.
         real keep = bounce < bounces ? 1 - k : 1;
@@ -459,15 +496,15 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
 
     vmask hit = (st & (int16)ST_HIT) != 0;
     float lanes_t[LANES], lanes_nx[LANES], lanes_ny[LANES], lanes_nz[LANES];
-    float lanes_r[LANES], lanes_g[LANES], lanes_b[LANES];
+    int lanes_r[LANES], lanes_g[LANES], lanes_b[LANES];
     int lanes_st[LANES];
     vstore16(convert_float16(where(hit, t, (vreal)NAN)), 0, lanes_t);
     vstore16(convert_float16(where(hit, nrm.x, (vreal)NAN)), 0, lanes_nx);
     vstore16(convert_float16(where(hit, nrm.y, (vreal)NAN)), 0, lanes_ny);
     vstore16(convert_float16(where(hit, nrm.z, (vreal)NAN)), 0, lanes_nz);
-    vstore16(convert_float16(srgb_encode(sum.x)), 0, lanes_r);
-    vstore16(convert_float16(srgb_encode(sum.y)), 0, lanes_g);
-    vstore16(convert_float16(srgb_encode(sum.z)), 0, lanes_b);
+    vstore16(srgb_byte(srgb_encode(sum.x)), 0, lanes_r);
+    vstore16(srgb_byte(srgb_encode(sum.y)), 0, lanes_g);
+    vstore16(srgb_byte(srgb_encode(sum.z)), 0, lanes_b);
     vstore16(st, 0, lanes_st);
     for (int l = 0; l < LANES; l++) {
         int c = get_global_id(0) * TILE + (l % TILE), r = get_global_id(1) * TILE + (l / TILE);
@@ -477,9 +514,9 @@ __kernel void render(__global uchar *rgb, __global float *depth, __global float 
         normals[3 * px] = lanes_nx[l];
         normals[3 * px + 1] = lanes_ny[l];
         normals[3 * px + 2] = lanes_nz[l];
-        rgb[3 * px] = convert_uchar_sat_rte(lanes_r[l] * 255);
-        rgb[3 * px + 1] = convert_uchar_sat_rte(lanes_g[l] * 255);
-        rgb[3 * px + 2] = convert_uchar_sat_rte(lanes_b[l] * 255);
+        rgb[3 * px] = (uchar)lanes_r[l];
+        rgb[3 * px + 1] = (uchar)lanes_g[l];
+        rgb[3 * px + 2] = (uchar)lanes_b[l];
         status[px] = (uchar)lanes_st[l];
     }
 }
@@ -514,7 +551,7 @@ __kernel void cone_march(__global float *t_free, __global const real *P,
     k = k * 1.02f + 1e-6f;  // the largest chord lies at a corner of the tile, to rounding
     vreal t = 0, t_end = S[S_MAX_DIST];
     vmask active = live;
-    for (int i = 0; i < CONE_STEPS && any(active); i++) {
+    for (int i = 0; i < CONE_STEPS && vany(active); i++) {
         vreal dist = 0;
         vmask evaluated;
         vreal r = free_radius(v3fma(c, t, o), (vreal)0, active, (vmask)0, P, F, S, &dist,

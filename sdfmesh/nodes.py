@@ -921,13 +921,32 @@ def mandelbulb_reference(p: np.ndarray, power: float, iterations: int) -> np.nda
     return 0.5 * np.log(rs) * rs / dr
 
 
+def mandelbulb_escape_radius(power: float) -> float:
+    """R0 with R0^n - R0 = 2 (from above, to rounding): a point c with |c| > R0 escapes
+    in one iteration, |z1| = |c^n + c| >= |c|^n - |c| > 2 (r^n - r grows for r >= 1)."""
+    lo, hi = 1.0, 2.0  # r^n - r - 2 is < 0 at 1 and >= 0 at 2 for n >= 2
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if mid ** power - mid <= 2 else (lo, mid)
+    return hi
+
+
+def mandelbulb_escape_floor(power: float, r) -> np.ndarray:
+    """g(r): the distance estimate at a point with |c| = r in [R0, 2] is at least this.
+    It escapes in one iteration with r1 >= r^n - r > 2 and dr = n r^(n-1) + 1, and
+    0.5 r1 ln r1 grows with r1."""
+    r = np.asarray(r, dtype=float)
+    u = r ** power - r
+    return 0.5 * u * np.log(u) / (power * r ** (power - 1) + 1)
+
+
 @register
 class Mandelbulb(Node):
     type_name = "mandelbulb"
     doc = "Mandelbulb distance estimate, bailout radius 2"
     params = (Param("power", "float", 8.0, low=2, high=16),
               Param("iterations", "int", 8, low=1, high=64))
-    cl_files = ("mandelbulb.cl",)
+    cl_files = ("inline_math.cl", "mandelbulb.cl")  # its inline vsqrt, vany, vlog
 
     def lipschitz(self):
         # Not a bound: with a fixed iteration count the estimate jumps inside the
@@ -948,6 +967,20 @@ class Mandelbulb(Node):
 
     def bounds(self):
         return _box(1.25 if self.power >= 6 else 1.6 if self.power >= 3 else 2.0)
+
+    def surface_ball(self, tolerance: float):
+        """(centre, radius) of a ball outside which the estimate is above `tolerance`, so
+        that a ray drawn at that tolerance meets no surface there (the tracer ends its
+        rays where they leave the ball), or None.  Past R0 the estimate is at least
+        g(|c|) (mandelbulb_escape_floor), which grows on [R0, 2]
+        (tests/test_render_bounds.py); past 2 no iteration runs and it is
+        0.5 |c| ln |c| > ln 2 > g(2)."""
+        r0 = mandelbulb_escape_radius(self.power)
+        for radius, floor in ((r0, float(mandelbulb_escape_floor(self.power, r0))),
+                              (2.0, math.log(2.0))):
+            if tolerance <= floor:
+                return np.zeros(3), radius
+        return None
 
     def emit(self, em, pt):
         return em.let(f"sd_mandelbulb({em.xyz(pt)}, {em.param(self.power)}, "

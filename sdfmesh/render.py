@@ -15,7 +15,10 @@ the base's L, 1 against the rock's 10); steps are over-relaxed and each is check
 (its free ball must reach back to the last one, else the ray goes back); and the
 primary rays of a 4 x 4 tile start where a cone around them found no surface
 (cone_march).  Shadow rays step in the same way, and a shadow ray is blocked where
-it comes within the lit point's own hit tolerance of a surface.
+it comes within the lit point's own hit tolerance of a surface.  Where the scene
+knows a ball that holds all of its surface (the Mandelbulb's: Mandelbulb.surface_ball)
+the rays are cut to it, so a hard shadow ray ends where it leaves the ball instead
+of at the far side of the clip box.
 `Renderer(..., stepping="lipschitz")` is the plain d / L tracer, for comparison.
 A ray is a hit when d < max(hit_tolerance * t, MIN_TOLERANCE) at distance t;
 rays that use up `max_steps` are counted apart from rays that miss.  Each hit
@@ -99,6 +102,8 @@ SETTINGS = Layout("S", (
     ("relax", 1),         # largest over-relaxation factor omega of a step (1: none)
     ("inv_l_far", 1),     # 1 / Lipschitz bound of scene_far
     ("near", 1),          # below this free radius from scene_far, scene_sdf is evaluated too
+    ("ball_centre", 3),   # all of the surface lies in this ball: rays end where they leave it
+    ("ball_radius", 1),   # inf: no ball (Renderer.surface_ball)
 ))
 # The integer settings, read at I_NAME.
 INTEGERS = Layout("I", (
@@ -130,11 +135,13 @@ def build_defines() -> dict[str, int]:
 
 def program_sources(root: Node, generated=None, far=None) -> list[str]:
     """What is pasted after root's scene_sdf() for the tracer: the lighting texture's
-    fbm() (unless the scene has it), scene_far (if given) and kernels/render.cl."""
+    fbm() and the inline builtins (unless the scene has them), scene_far (if given)
+    and kernels/render.cl."""
     generated = generated or generate(root)
     parts = []
-    if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
-        parts.append(read_kernel("nodes/noise.cl"))
+    for name in ("noise.cl", "inline_math.cl"):  # fbm() for the texture; vany, vmax, ...
+        if name not in generated.files:
+            parts.append(read_kernel(f"nodes/{name}"))
     if far is not None:
         parts.append(far.source)
     parts.append(read_kernel("render.cl"))
@@ -487,6 +494,9 @@ class Renderer:
         # Hits move onto f = 0 where f is a distance bound; a distance estimate's zero
         # set lies deep inside the shell it is drawn at (kernels/render.cl: refine_hit).
         self.refine = root.lipschitz_is_bound()
+        # A ball that holds all of the surface drawn at a tolerance, from the nodes that know
+        # one (the Mandelbulb's: tolerance -> (centre, radius) or None); None: no ball.
+        self.surface_ball = getattr(root, "surface_ball", None)
         lo, hi = root.bounds()
         self.bounds = (np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
         flo, fhi = finite_bounds(lo, hi)
@@ -563,15 +573,18 @@ class Renderer:
             float(np.linalg.norm(np.subtract(camera.position, self.centre))) + 4 * self.radius)
         ao_distance = st.ao_distance or 0.05 * self.radius
         relax, inv_l_far, near = self._stepping_settings()
+        min_tol = MIN_TOLERANCE_SCALE * max(1.0, self.radius)
+        ball_centre, ball_radius = self._ball(max(tolerance * max_distance, min_tol), pad)
         s = SETTINGS.pack(
             self.compiled.real, origin=camera.position, forward=forward, right=right, up=up,
             box_lo=lo, box_hi=hi, max_dist=max_distance, inv_l=1.0 / self.lipschitz,
-            hit_tol=tolerance, min_tol=MIN_TOLERANCE_SCALE * max(1.0, self.radius),
+            hit_tol=tolerance, min_tol=min_tol,
             ambient=st.ambient, diffuse=st.diffuse, specular=st.specular, shininess=st.shininess,
             softness=st.softness, reflect=st.reflectivity, ao_strength=st.ao_strength,
             ao_dist=ao_distance, tex_strength=st.texture, tex_freq=st.texture_frequency,
             tex_gain=2.0 ** -st.texture_hurst, color=st.base_color(), background=st.background,
-            relax=relax, inv_l_far=inv_l_far, near=near)
+            relax=relax, inv_l_far=inv_l_far, near=near, ball_centre=ball_centre,
+            ball_radius=ball_radius)
         steps = st.max_steps or auto_max_steps(self.lipschitz)
         i = INTEGERS.pack(
             np.int32, width=camera.width, height=camera.height, max_steps=steps,
@@ -586,6 +599,14 @@ class Renderer:
             row[4:7] = np.asarray(light.color) * light.intensity
             row[7] = 1 if light.shadows else 0
         return s, i, lights.ravel()
+
+    def _ball(self, tolerance: float, pad: float):
+        """S_BALL_CENTRE, S_BALL_RADIUS: the surface ball for the largest tolerance any
+        ray is drawn at (no ray goes past max_dist), padded like the box; inf: none."""
+        ball = self.surface_ball(tolerance) if self.surface_ball is not None else None
+        if ball is None:
+            return np.zeros(3), math.inf
+        return ball[0], ball[1] + pad
 
     def _stepping_settings(self) -> list[float]:
         """S_RELAX, S_INV_L_FAR, S_NEAR (kernels/render.cl).  scene_far steps alone while

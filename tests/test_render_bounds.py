@@ -285,3 +285,73 @@ def test_every_ray_of_a_tile_is_free_of_surface_up_to_the_tiles_cone_start(scene
     assert hits.sum() > 100
     assert np.median(starts[tile_y[1::2, 1::2], tile_x[1::2, 1::2]][hits]
                      / first[1::2, 1::2][hits]) > 0.5  # the cones do skip most of the way
+
+
+# -- the Mandelbulb's ball: rays end where they leave it ---------------------------------------
+@pytest.mark.parametrize("power", [2.0, 3.0, 6.0, 7.5, 8.0, 12.0, 16.0])
+def test_outside_the_mandelbulbs_ball_the_estimate_is_above_the_tolerance(power):
+    node = sdfmesh.mandelbulb(power=power, iterations=8)
+    r0 = n.mandelbulb_escape_radius(power)
+    assert r0 ** power - r0 >= 2 and (r0 - 1e-9) ** power - (r0 - 1e-9) < 2
+    # The proof's step: the floor g grows on [R0, 2], so past R0 it is least at R0.
+    r = np.linspace(r0, 2.0, 20001)
+    assert r0 == 2.0 or np.all(np.diff(n.mandelbulb_escape_floor(power, r)) > 0)
+    at_r0 = float(n.mandelbulb_escape_floor(power, r0))
+    rng = np.random.default_rng(int(power * 10))
+    for tol in (1e-4, 1e-2, at_r0, 0.3, np.log(2.0)):
+        centre, radius = node.surface_ball(tol)
+        assert radius == (r0 if tol <= at_r0 else 2.0)
+        d = rng.normal(size=(40000, 3))
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        # Just outside the sphere (where the estimate is least) and on out past 2.
+        rho = radius * (1 + 10 ** rng.uniform(-9, 0.5, len(d)))
+        assert node.reference(centre + rho[:, None] * d).min() >= tol
+    assert node.surface_ball(0.7) is None  # just past 2 the estimate is ln 2: no ball above it
+
+
+@device
+def test_a_frame_gets_the_ball_for_the_largest_tolerance_it_draws_at():
+    """The tolerance grows with distance, up to max_distance: the ball is chosen for that,
+    padded as the box is.  Scenes that know no ball get an infinite radius."""
+    from sdfmesh.render import SETTINGS
+
+    cam = Camera(position=(1.7, 1.4, 2.2), target=(0.0, 0.0, 0.0), fov=45, width=96, height=72)
+    renderer = Renderer(sdfmesh.mandelbulb(power=8.0, iterations=8))
+    pad = 1e-3 * renderer.radius
+
+    def radius(**kw):
+        s, _, _ = renderer._pack(cam, RenderSettings(**kw), kw.get("hit_tolerance", 1e-3))
+        return float(s[SETTINGS.offset("ball_radius")])
+
+    r0 = n.mandelbulb_escape_radius(8.0)
+    assert radius(max_distance=10.0) == pytest.approx(r0 + pad, rel=1e-6)  # tolerance 0.01
+    assert radius(max_distance=100.0) == pytest.approx(2.0 + pad, rel=1e-6)  # 0.1 > g(R0)
+    assert radius(max_distance=10.0, hit_tolerance=0.1) == np.inf  # 1 > ln 2
+    assert Renderer(sdfmesh.menger(level=2)).surface_ball is None
+
+
+@device
+def test_rays_that_end_at_the_mandelbulbs_ball_see_what_the_full_march_sees():
+    """Shadow rays end where they leave the ball, primary and reflected rays are cut to it:
+    the picture (diffuse light and hard shadows: lit or dark per pixel, and a mirror
+    bounce) and the depths are the same as with rays marched to the clip box's far side;
+    a ball too small to hold the bulb changes them."""
+    node = sdfmesh.mandelbulb(power=8.0, iterations=8)
+    cam = Camera(position=(1.7, 1.4, 2.2), target=(0.0, 0.0, 0.0), fov=45, width=96, height=72)
+    sun = Light(direction=(-0.5, 1.0, 0.6))
+    settings = RenderSettings(lights=(sun,), shadows="hard", ambient=0.0, specular=0.0,
+                              diffuse=1.0, reflection_depth=1)
+    results = {}
+    for ball in ("ball", "none", "too small"):
+        renderer = Renderer(node)
+        if ball == "none":
+            renderer.surface_ball = None
+        elif ball == "too small":
+            renderer.surface_ball = lambda tol: (np.zeros(3), 1.0)
+        results[ball] = renderer.render(cam, settings)
+    with_ball, full = results["ball"], results["none"]
+    assert with_ball.hits > 2000 and (with_ball.rgb[with_ball.hit].max(axis=-1) == 0).sum() > 50
+    assert np.array_equal(with_ball.status, full.status)
+    assert np.array_equal(with_ball.depth, full.depth, equal_nan=True)
+    assert np.array_equal(with_ball.rgb, full.rgb)
+    assert not np.array_equal(results["too small"].rgb, full.rgb)

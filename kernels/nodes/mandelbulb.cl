@@ -1,6 +1,8 @@
 // Mandelbulb distance estimate 0.5 * log(r) * r / dr, with the bailout radius 2.
 // An estimate, not a bound in the strict sense; see nodes.py for the measured
 // Lipschitz factor.  Lanes that escaped keep their values (masks, no branches).
+// The whole-power form is the hottest code of a Mandelbulb render: it is written
+// with inline_math.cl's operators (?:, vsqrt, vany, vlog), no builtin calls.
 
 // (c + i s)^n for a whole n >= 1, by repeated squaring: cos and sin of n times
 // the angle whose cosine and sine are c and s.  (n = 8: three squarings.)
@@ -42,37 +44,36 @@ inline vreal whole_power(vreal x, int n) {
 // than the trigonometric form below, and the same function to rounding:
 // theta = acos(z / r) has sin(theta) = |(x, y)| / r >= 0, and
 // phi = atan2(y, x) has (cos, sin) = (x, y) / |(x, y)|, or (1, 0) at x = y = 0).
+// theta's pair is not divided by r: (z + i |(x, y)|)^n = r^n (cos + i sin)(n theta)
+// is the new z and the new distance from the axis at once.
 inline vreal sd_mandelbulb_whole(vreal px, vreal py, vreal pz, int power, int iterations) {
     vreal x = px, y = py, z = pz;
     vreal dr = 1;
-    vreal r = vlength3(x, y, z);
+    vreal r = vsqrt(x * x + y * y + z * z);
     for (int i = 0; i < iterations; i++) {
         vmask active = r <= 2;
-        if (!any(active)) break;
-        vreal rs = fmax(r, (real)1e-20);
-        vreal rho = vlength2(x, y);
-        vreal inv_r = 1 / rs, inv_rho = 1 / rho;
-        vreal ct = clamp(z * inv_r, (real)-1, (real)1);
-        vreal st = fmin(rho * inv_r, (real)1);  // sqrt(1 - ct^2): rho <= r
+        if (!vany(active)) break;
+        vreal rho = vsqrt(x * x + y * y);
         vmask axis = rho > 0;
-        vreal cp = where(axis, x * inv_rho, (vreal)1), sp = where(axis, y * inv_rho, (vreal)0);
-        angle_times(&ct, &st, power);
+        vreal inv_rho = 1 / rho;
+        vreal cp = axis ? x * inv_rho : (vreal)1, sp = axis ? y * inv_rho : (vreal)0;
+        vreal zc = z, zs = rho;
+        angle_times(&zc, &zs, power);
         angle_times(&cp, &sp, power);
-        vreal rp = whole_power(rs, power - 1);
-        vreal new_dr = rp * power * dr + 1;
-        vreal zr = rp * rs;
-        x = where(active, zr * st * cp + px, x);
-        y = where(active, zr * st * sp + py, y);
-        z = where(active, zr * ct + pz, z);
-        dr = where(active, new_dr, dr);
-        r = vlength3(x, y, z);
+        vreal rp = whole_power(r, power - 1);
+        dr = active ? rp * power * dr + 1 : dr;
+        x = active ? zs * cp + px : x;
+        y = active ? zs * sp + py : y;
+        z = active ? zc + pz : z;
+        r = vsqrt(x * x + y * y + z * z);
     }
-    vreal rs = fmax(r, (real)1e-20);
-    return (real)0.5 * log(rs) * rs / dr;
+    vreal rs = vmax(r, (vreal)(real)1e-20);
+    return (real)0.5 * vlog(rs) * rs / dr;
 }
 
 inline vreal sd_mandelbulb(vreal px, vreal py, vreal pz, real power, int iterations) {
-    if (power == floor(power)) return sd_mandelbulb_whole(px, py, pz, (int)power, iterations);
+    // (a cast, not floor(): a builtin call on every evaluation)
+    if (power == (real)(int)power) return sd_mandelbulb_whole(px, py, pz, (int)power, iterations);
     vreal x = px, y = py, z = pz;
     vreal dr = 1;
     vreal r = vlength3(x, y, z);
