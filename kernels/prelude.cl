@@ -34,9 +34,11 @@ typedef int16 vmask;            // what a float16 comparison returns
 // Lane offsets 0..15, used to give each lane of a work-item its own sample.
 #define LANE_INDEX ((int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 
-// where(mask, a, b): a where mask is set, else b (OpenCL's select has the
-// opposite argument order, which reads badly in node code).
-#define where(mask, a, b) select((b), (a), (mask))
+// where(mask, a, b): a where mask is set, else b.  The ?: operator on a vector
+// mask selects by each lane's sign bit, as select(b, a, mask) does, but PoCL
+// calls select() out of line (spilling every live vector register) and inlines
+// the operator: 5-10% of a noise scene's render.
+#define where(mask, a, b) ((mask) ? (a) : (b))
 
 inline vreal vlength3(vreal x, vreal y, vreal z) { return sqrt(x * x + y * y + z * z); }
 inline vreal vlength2(vreal x, vreal y) { return sqrt(x * x + y * y); }

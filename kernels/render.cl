@@ -23,10 +23,7 @@
 
 // Every step of every ray runs the code below, so it calls no builtin where an
 // operator will do (nodes/inline_math.cl: PoCL calls builtins out of line, and each
-// call spills all live vectors).  where() is select() in the prelude: here it is
-// the ?: operator, which selects the same lanes (by the sign bit of the mask).
-#undef where
-#define where(mask, a, b) ((mask) ? (a) : (b))
+// call spills all live vectors; the prelude's where() is the ?: operator for that reason).
 
 typedef struct { vreal x, y, z; } v3;
 
