@@ -40,9 +40,5 @@ typedef int16 vmask;            // what a float16 comparison returns
 // the operator: 5-10% of a noise scene's render.
 #define where(mask, a, b) ((mask) ? (a) : (b))
 
-inline vreal vlength3(vreal x, vreal y, vreal z) { return sqrt(x * x + y * y + z * z); }
-inline vreal vlength2(vreal x, vreal y) { return sqrt(x * x + y * y); }
-
-// GLSL-style mod (floors).  OpenCL's fmod truncates toward zero, which is wrong
-// for negative coordinates and slow.
-inline vreal vmod(vreal x, real y) { return x - y * floor(x / y); }
+// Lengths, vmod and inline stand-ins for the builtins follow in nodes/inline_math.cl,
+// which every scene's source pastes right after this file (codegen.generate).

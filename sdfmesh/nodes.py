@@ -946,7 +946,7 @@ class Mandelbulb(Node):
     doc = "Mandelbulb distance estimate, bailout radius 2"
     params = (Param("power", "float", 8.0, low=2, high=16),
               Param("iterations", "int", 8, low=1, high=64))
-    cl_files = ("inline_math.cl", "mandelbulb.cl")  # its inline vsqrt, vany, vlog
+    cl_files = ("mandelbulb.cl",)
 
     def lipschitz(self):
         # Not a bound: with a fixed iteration count the estimate jumps inside the

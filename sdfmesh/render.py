@@ -135,13 +135,11 @@ def build_defines() -> dict[str, int]:
 
 def program_sources(root: Node, generated=None, far=None) -> list[str]:
     """What is pasted after root's scene_sdf() for the tracer: the lighting texture's
-    fbm() and the inline builtins (unless the scene has them), scene_far (if given)
-    and kernels/render.cl."""
+    fbm() (unless the scene has it), scene_far (if given) and kernels/render.cl."""
     generated = generated or generate(root)
     parts = []
-    for name in ("noise.cl", "inline_math.cl"):  # fbm() for the texture; vany, vmax, ...
-        if name not in generated.files:
-            parts.append(read_kernel(f"nodes/{name}"))
+    if "noise.cl" not in generated.files:  # the lighting texture needs fbm()
+        parts.append(read_kernel("nodes/noise.cl"))
     if far is not None:
         parts.append(far.source)
     parts.append(read_kernel("render.cl"))

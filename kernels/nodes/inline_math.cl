@@ -4,8 +4,8 @@
 // live vector register to the stack: in a Mandelbulb render those calls took
 // about a third of the time.  Operators (?:, comparisons, arithmetic) and clang's
 // scalar builtins are inlined, and the vectorizer turns 16 scalar square roots
-// into one vector instruction.  Used by nodes/mandelbulb.cl and render.cl
-// (render.program_sources pastes this file where the scene has not).
+// into one vector instruction.  Pasted after the prelude into every scene's source
+// (codegen.generate), so every node file and kernel may use it.
 #ifndef INLINE_MATH_CL
 #define INLINE_MATH_CL
 
@@ -45,6 +45,30 @@ inline int vany(vmask m) { return any(m); }
 inline vreal vsqrt(vreal x) { return sqrt(x); }
 #define VCONVERT(v, type) convert_##type(v)
 #endif
+
+// floor(x) and its whole number (as floor() and convert_int16(floor(x))) for
+// |x| < 2^31, without a call: the conversion truncates toward zero, one less where
+// that landed above x.
+inline vreal vfloor_whole(vreal x, int16 *whole) {
+    int16 i = VCONVERT(x, int16);
+    vreal f = VCONVERT(i, vreal);
+    vmask above = f > x;
+    *whole = i + VCONVERT(above, int16);  // -1 where set
+    return above ? f - 1 : f;
+}
+
+// mix(a, b, t) = a + (b - a) t, as OpenCL defines it.
+inline vreal vmix(vreal a, vreal b, vreal t) { return a + (b - a) * t; }
+
+inline vreal vlength3(vreal x, vreal y, vreal z) { return vsqrt(x * x + y * y + z * z); }
+inline vreal vlength2(vreal x, vreal y) { return vsqrt(x * x + y * y); }
+
+// GLSL-style mod (floors).  OpenCL's fmod truncates toward zero, which is wrong
+// for negative coordinates and slow.
+inline vreal vmod(vreal x, real y) {
+    int16 whole;
+    return x - y * vfloor_whole(x / y, &whole);
+}
 
 #if SDF_DOUBLE
 // Double precision is for references and checks: the builtins, at full accuracy.

@@ -1,5 +1,7 @@
 // 3D value noise and fBM.  The NumPy reference (sdfmesh/reference_noise.py)
-// repeats this integer hash bit for bit.
+// repeats this integer hash bit for bit.  Written with nodes/inline_math.cl's
+// stand-ins for floor, mix and the conversions, which PoCL would call out of line
+// (a displaced scene spends most of its time here).
 
 // The hash's last rounds, after the corner's coordinates have been mixed in.
 inline uint16 hash_finish(uint16 h, uint seed) {
@@ -19,7 +21,7 @@ inline uint16 hash3(int16 ix, int16 iy, int16 iz, uint seed) {
 
 // Lattice value in [-1, 1] from a corner's hash.
 inline vreal lattice_of(uint16 h) {
-    return convert_vreal(h >> 8) * (real)(2.0 / 16777215.0) - 1;
+    return VCONVERT(h >> 8, vreal) * (real)(2.0 / 16777215.0) - 1;
 }
 
 // Lattice value in [-1, 1].
@@ -35,8 +37,8 @@ inline vreal lattice_value(int16 ix, int16 iy, int16 iz, uint seed) {
 typedef struct { vreal sx, sy, sz; uint16 h000, h100, h010, h110, h001, h101, h011, h111; } noise_cell;
 
 inline noise_cell noise_cell_at(vreal x, vreal y, vreal z) {
-    vreal fx = floor(x), fy = floor(y), fz = floor(z);
-    int16 ix = convert_int16(fx), iy = convert_int16(fy), iz = convert_int16(fz);
+    int16 ix, iy, iz;
+    vreal fx = vfloor_whole(x, &ix), fy = vfloor_whole(y, &iy), fz = vfloor_whole(z, &iz);
     vreal tx = x - fx, ty = y - fy, tz = z - fz;
     noise_cell c;
     c.sx = tx * tx * (3 - 2 * tx);
@@ -68,10 +70,10 @@ inline vreal noise_in_cell(const noise_cell *c, uint seed) {
     vreal c101 = lattice_of(hash_finish(c->h101, seed));
     vreal c011 = lattice_of(hash_finish(c->h011, seed));
     vreal c111 = lattice_of(hash_finish(c->h111, seed));
-    vreal x00 = mix(c000, c100, c->sx), x10 = mix(c010, c110, c->sx);
-    vreal x01 = mix(c001, c101, c->sx), x11 = mix(c011, c111, c->sx);
-    vreal y0 = mix(x00, x10, c->sy), y1 = mix(x01, x11, c->sy);
-    return mix(y0, y1, c->sz);
+    vreal x00 = vmix(c000, c100, c->sx), x10 = vmix(c010, c110, c->sx);
+    vreal x01 = vmix(c001, c101, c->sx), x11 = vmix(c011, c111, c->sx);
+    vreal y0 = vmix(x00, x10, c->sy), y1 = vmix(x01, x11, c->sy);
+    return vmix(y0, y1, c->sz);
 }
 
 inline vreal value_noise(vreal x, vreal y, vreal z, uint seed) {
