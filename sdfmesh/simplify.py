@@ -24,7 +24,13 @@ bits (a plain sort, several times faster than argsort); faces on one plane are
 joined by comparing rounded plane keys (two integers per face), and only the
 remaining edges are tested one by one.  Slivers (faces thinner than the
 tolerance, common along a sharp mesher's edges) that join nothing otherwise
-join the one neighbour whose plane they lie on.
+join the one neighbour whose plane they lie on.  The regions are the connected
+components of a graph of three neighbours per face, searched by scipy without
+building a sparse matrix; only the edges not joined can lie between regions.
+Long chains of per-face arithmetic run block by block (BLOCK faces), so that
+their temporaries stay in cache, and a region's deviation comes from its
+highest and lowest corner rather than from a distance per corner.  None of
+this changes a single bit of the result.
 
 The bound: every region lies within `dev` of its plane and its boundary chains
 move by at most `chain` (the largest distance of a dropped vertex to the segment
@@ -103,7 +109,8 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
     if flat_tolerance is None:
         flat_tolerance = tolerance * (FLAT_SHARE if curved else 1.0)
     # Work on the vertices the faces use (a brick's faces may index a whole
-    # mesh's vertex array), so that every key and per-vertex array stays small.
+    # mesh's vertex array), so that every key and per-vertex array stays small;
+    # the flat pass relies on every vertex being used.
     used = np.zeros(len(verts), bool)
     used[tris.ravel()] = True
     source = None
@@ -140,7 +147,7 @@ def _merge_flat(verts, tris, tolerance, locked, face_error) -> "_PassResult":
     # Half the budget for the chains, the rest (over two) for the planes; what
     # earlier passes used is taken off first.
     chain_tol = max(tolerance - float(face_error.max(initial=0.0)), 0.0) / 2.0
-    joinable = _joinable_pairs(topo, geometry, tolerance, chain_tol, face_error)
+    joinable = _joinable(topo, geometry, tolerance, chain_tol, face_error)
     attempt = 0
     while True:  # each failed attempt keeps more faces as they are, so this ends
         attempt += 1
@@ -204,8 +211,7 @@ def _find_positions(positions, wanted):
 
 def _is_closed(faces, n_vertices):
     try:
-        twin = _twins(faces.ravel().astype(np.int64),
-                      faces[:, [1, 2, 0]].ravel().astype(np.int64), n_vertices)
+        twin = _twins(faces, n_vertices)
     except ValueError:
         return False
     return bool(np.all(twin >= 0))
@@ -259,6 +265,17 @@ def _check_arguments(vertices, faces, tolerance, locked, face_error):
     return verts, tris, locked, face_error
 
 
+# Faces (or pairs) per block where a chain of per-face arithmetic runs block
+# by block: its temporaries then stay in the core's cache, where whole-array
+# passes would stream each one through memory.  Each face's result is the same
+# either way.
+BLOCK = 1 << 14
+
+
+def _blocks(n):
+    return (slice(lo, lo + BLOCK) for lo in range(0, n, BLOCK))
+
+
 def _sort_with_order(key):
     """(sorted key, order) of a non-negative int64 key.
 
@@ -277,75 +294,169 @@ def _sort_with_order(key):
 
 
 class _Topology:
-    """Half-edges (3 f + corner, from corner to the next one), their twins and pairs."""
+    """Half-edges (3 f + corner, from corner to the next one), their twins and pairs.
+
+    pair_a < pair_b: the two half-edges of each interior edge, in the order of
+    the edges' keys; open: the half-edges without a twin, in index order.
+    """
 
     def __init__(self, tris: np.ndarray, n_vertices: int):
         self.start = tris.ravel()
-        self.end = tris[:, [1, 2, 0]].ravel()
-        self.pair_a, self.pair_b = _pairs(self.start, self.end, n_vertices)
-        paired = np.zeros(len(self.start), bool)
-        paired[self.pair_a] = True
-        paired[self.pair_b] = True
+        self.pair_a, self.pair_b, self.open = _pairs(tris, n_vertices)
         self.pair_face_a, self.pair_face_b = self.pair_a // 3, self.pair_b // 3
-        self.open = np.flatnonzero(~paired)
         self.boundary_vertex = np.zeros(n_vertices, bool)
         self.boundary_vertex[self.start[self.open]] = True
-        self.boundary_vertex[self.end[self.open]] = True
-        self.used = np.zeros(n_vertices, bool)
-        self.used[self.start] = True
+        self.boundary_vertex[self.end_of(self.open)] = True
+
+    def end_of(self, half_edges):
+        """Where the half-edges end: where the next one of their face starts."""
+        return self.start[half_edges + _NEXT_STEP[half_edges % 3]]
 
 
-def _pairs(start, end, n_vertices):
-    """The half-edges that are each other's twins, as two arrays.
+_NEXT_STEP = np.array([1, 1, -2])
+
+
+def _next_corners(tris):
+    """tris[:, [1, 2, 0]], by two slice copies (a fancy index is several times slower)."""
+    out = np.empty_like(tris)
+    out[:, :2] = tris[:, 1:]
+    out[:, 2] = tris[:, 0]
+    return out
+
+
+def _pairs(tris, n_vertices):
+    """(a, b, open): the half-edges that are each other's twins (a < b, in the
+    order of their edges' keys), and those that have none (in index order).
 
     An edge with more than two half-edges, or two that run the same way, is not
     an oriented manifold edge: refuse it rather than simplify nonsense.
     """
-    lo, hi = np.minimum(start, end), np.maximum(start, end)
-    lo *= np.int64(n_vertices)
-    lo += hi
-    sorted_key, order = _sort_with_order(lo)
-    same_next = sorted_key[1:] == sorted_key[:-1]
-    if np.any(same_next[1:] & same_next[:-1]):
+    key, shift = _half_edge_keys(tris, n_vertices)
+    if shift:  # each key holds its half-edge in the low bits: a plain sort
+        key.sort()
+        order = None
+    else:
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+    # Two half-edges of one edge sort next to each other and differ in the
+    # direction bit alone; the same bit too: two that run the same way.
+    step = key[1:] ^ key[:-1]
+    same_edge = step < (2 << shift)
+    if np.any(same_edge[1:] & same_edge[:-1]):
         raise ValueError("the mesh has edges shared by more than two triangles")
-    first = np.flatnonzero(same_next)
-    a, b = order[first], order[first + 1]
-    if np.any(start[a] == start[b]):
+    if np.any(step < (1 << shift)):
         raise ValueError("the mesh is not consistently oriented")
-    return a, b
+    lone = np.ones(len(key), bool)
+    lone[:-1] = ~same_edge
+    lone[1:] &= ~same_edge
+
+    def half_edges(positions):  # (an index array, then take: a boolean mask is slower)
+        if order is not None:
+            return np.take(order, positions)
+        out = np.take(key, positions)
+        out &= (1 << shift) - 1
+        return out
+
+    first = np.flatnonzero(same_edge)
+    forward, backward = half_edges(first), half_edges(first + 1)
+    return (np.minimum(forward, backward), np.maximum(forward, backward),
+            np.sort(half_edges(np.flatnonzero(lone))))
 
 
-def _twins(start, end, n_vertices):
+def _half_edge_keys(tris, n_vertices):
+    """(key, shift): per half-edge (lo, hi) as 2 (lo V + hi), plus 1 if it runs
+    from hi to lo, shifted left by `shift` bits that hold the half-edge's
+    index (shift 0: the key and the index do not fit in one int64 together).
+
+    Built block by block from the faces (the temporaries stay in cache).
+    """
+    m = 3 * len(tris)
+    shift = _index_bits(m, n_vertices)
+    key = np.empty(m, np.int64)
+    for part in _blocks(len(tris)):
+        start = tris[part]
+        end = _next_corners(start)
+        lo = 3 * part.start
+        out = key[lo:lo + 3 * len(start)].reshape(-1, 3)
+        np.minimum(start, end, out=out)
+        out *= np.int64(2 * n_vertices)
+        hi = np.maximum(start, end, dtype=np.int64)
+        hi *= 2
+        out += hi
+        out += start > end
+        if shift:
+            out <<= shift
+            out += np.arange(lo, lo + out.size).reshape(-1, 3)
+    return key, shift
+
+
+def _index_bits(m, n_vertices):
+    """Bits for m half-edge indices below the keys of _half_edge_keys (< 2 V^2),
+    0 if both do not fit in 62 bits."""
+    bits = max(int(m - 1).bit_length(), 1)
+    return bits if 2 * int(n_vertices) ** 2 < 1 << (62 - bits) else 0
+
+
+def _twins(faces, n_vertices):
     """The opposite half-edge of each half-edge, -1 on the boundary."""
-    a, b = _pairs(start, end, n_vertices)
-    twin = np.full(len(start), -1, dtype=np.int64)
+    a, b, _ = _pairs(faces, n_vertices)
+    twin = np.full(3 * len(faces), -1, dtype=np.int64)
     twin[a], twin[b] = b, a
     return twin
 
 
 class _FaceGeometry:
-    """Per face, coordinate-major: corners (3 coords, 3 corners, F), cross, normal, area."""
+    """Per face, coordinate-major (3, F): cross (the edges' cross product) and
+    normal; per face: area and offset (the normal's dot with the first corner).
+    columns: the vertices, coordinate-major (3, V).
+    """
 
     def __init__(self, verts, tris):
-        columns = np.ascontiguousarray(verts.T)
-        corners = np.take(columns, np.ascontiguousarray(tris.T), axis=1)
+        self.columns = np.ascontiguousarray(verts.T)
+        self._tris = tris
+        n = len(tris)
+        self.cross, self.normal = np.empty((3, n)), np.empty((3, n))
+        self.area, self.offset = np.empty(n), np.empty(n)
+        for part in _blocks(n):
+            self._compute(part)
+
+    def corners(self, faces):
+        """(3 coords, 3 corners, faces) of the given faces (an index array or a slice)."""
+        return np.take(self.columns, self._tris[faces].T, axis=1)
+
+    def _compute(self, part):
+        corners = self.corners(part)
         e1 = corners[:, 1] - corners[:, 0]
         e2 = corners[:, 2] - corners[:, 0]
-        cross = np.empty_like(e1)
-        cross[0] = e1[1] * e2[2] - e1[2] * e2[1]
-        cross[1] = e1[2] * e2[0] - e1[0] * e2[2]
-        cross[2] = e1[0] * e2[1] - e1[1] * e2[0]
+        cross = self.cross[:, part]
+        np.multiply(e1[1], e2[2], out=cross[0])
+        cross[0] -= e1[2] * e2[1]
+        np.multiply(e1[2], e2[0], out=cross[1])
+        cross[1] -= e1[0] * e2[2]
+        np.multiply(e1[0], e2[1], out=cross[2])
+        cross[2] -= e1[1] * e2[0]
         double_area = np.sqrt(np.einsum("kf,kf->f", cross, cross))
-        self.area = 0.5 * double_area
-        self.normal = cross / np.where(double_area > 0, double_area, 1.0)
-        self.offset = np.einsum("kf,kf->f", self.normal, corners[:, 0])
-        self.cross = cross
-        self.corners = corners
-        self.columns = columns
+        np.multiply(0.5, double_area, out=self.area[part])
+        normal = self.normal[:, part]
+        np.divide(cross, np.where(double_area > 0, double_area, 1.0), out=normal)
+        self.offset[part] = np.einsum("kf,kf->f", normal, corners[:, 0])
 
 
-def _joinable_pairs(topo, geometry, tolerance, chain_tol, face_error):
-    """Faces (fa, fb) of the interior edges whose two faces may share a region.
+@dataclass
+class _Joins:
+    """Which neighbouring faces may share a region.
+
+    neighbour: per half-edge, the face across it where the two may, its own
+    face elsewhere (three neighbours per face: a graph for _components).
+    apart: the pairs (indices into topo.pair_*) that may not, ascending.
+    """
+
+    neighbour: np.ndarray
+    apart: np.ndarray
+
+
+def _joinable(topo, geometry, tolerance, chain_tol, face_error) -> _Joins:
+    """The pairs of faces across an edge that may share a region.
 
     The normals must agree (MIN_NORMAL_DOT) and the apex of each face must lie
     near the other's plane: a cheap local test of flatness, so that a curved
@@ -362,19 +473,35 @@ def _joinable_pairs(topo, geometry, tolerance, chain_tol, face_error):
     else:
         limit = (tolerance - np.maximum(face_error[fa], face_error[fb]) - chain_tol) / 2.0
     keys = _plane_keys(geometry, float(np.min(limit)))
-    if keys is None:
-        return _tested_pairs(topo, geometry, np.arange(len(fa)), limit,
-                             np.zeros(len(geometry.area), bool))
-    direction, offset = keys
-    same = np.take(direction, fa) == np.take(direction, fb)
-    same &= np.take(offset, fa) == np.take(offset, fb)
-    rest = np.flatnonzero(~same)
-    in_region = np.zeros(len(geometry.area), bool)
-    in_region[fa[same]] = True
-    in_region[fb[same]] = True
-    ra, rb = _tested_pairs(topo, geometry, rest, limit if np.ndim(limit) == 0 else limit[rest],
-                           in_region)
-    return np.concatenate([fa[same], ra]), np.concatenate([fb[same], rb])
+    rest = np.arange(len(fa)) if keys is None else np.flatnonzero(~_same_keys(fa, fb, *keys))
+    rest_limit = limit if np.ndim(limit) == 0 else limit[rest]
+    test = _PairTest(topo, geometry, rest, rest_limit)
+    apart = rest[~test.ok]
+    neighbour = _neighbours(topo)  # every pair joined, then those apart undone
+    neighbour[topo.pair_a[apart]] = topo.pair_face_a[apart]
+    neighbour[topo.pair_b[apart]] = topo.pair_face_b[apart]
+    joins = _Joins(neighbour, apart)
+    _join_slivers(topo, geometry, test, joins, float(np.min(limit)))
+    return joins
+
+
+def _same_keys(fa, fb, direction, offset):
+    """Whether faces fa and fb have the same plane keys (pair by pair, in blocks)."""
+    same = np.empty(len(fa), bool)
+    for part in _blocks(len(fa)):
+        a, b = fa[part], fb[part]
+        np.equal(np.take(direction, a), np.take(direction, b), out=same[part])
+        same[part] &= np.take(offset, a) == np.take(offset, b)
+    return same
+
+
+def _neighbours(topo):
+    """The face across each half-edge, its own face at an open one."""
+    neighbour = np.empty(len(topo.start), np.int32)  # scipy's index type (see _components)
+    neighbour[topo.pair_a] = topo.pair_face_b
+    neighbour[topo.pair_b] = topo.pair_face_a
+    neighbour[topo.open] = topo.open // 3
+    return neighbour
 
 
 def _plane_keys(geometry, limit):
@@ -396,63 +523,91 @@ def _plane_keys(geometry, limit):
     bits = (2 * steps + 1).bit_length()
     if 3 * bits > 62 or radius / dd > 2.0 ** 60:
         return None
-    rounded = np.rint(geometry.normal / dn).astype(np.int64)
-    rounded += steps
-    direction = (rounded[0] << (2 * bits)) | (rounded[1] << bits) | rounded[2]
-    offset = np.rint(geometry.offset / dd).astype(np.int64)
-    flat = geometry.area <= 0  # no plane: give each its own key
-    direction[flat] = -1 - np.flatnonzero(flat)
+    per_dn = 1.0 / dn  # a power of two: the product is the quotient, bit for bit
+    n = len(geometry.area)
+    direction, offset = np.empty(n, np.int64), np.empty(n, np.int64)
+    for part in _blocks(n):
+        rounded = np.rint(geometry.normal[:, part] * per_dn).astype(np.int64)
+        rounded += steps
+        key = direction[part]
+        np.left_shift(rounded[0], 2 * bits, out=key)
+        key |= rounded[1] << bits
+        key |= rounded[2]
+        offset[part] = np.rint(geometry.offset[part] / dd).astype(np.int64)
+    flat = np.flatnonzero(geometry.area <= 0)  # no plane: give each its own key
+    direction[flat] = -1 - flat
     return direction, offset
 
 
-def _tested_pairs(topo, geometry, pairs, limit, in_region):
-    """The joinable ones among the given pairs (indices into topo.pair_*), by the full test.
+class _PairTest:
+    """The full test of the given pairs (indices into topo.pair_*): ok where
+    the normals agree and each face's apex lies near the other's plane."""
+
+    def __init__(self, topo, geometry, pairs, limit):
+        self.pairs = pairs
+        self.fa, self.fb = fa, fb = topo.pair_face_a[pairs], topo.pair_face_b[pairs]
+        normal_a = np.take(geometry.normal, fa, axis=1)
+        normal_b = np.take(geometry.normal, fb, axis=1)
+        self.dot = np.einsum("kp,kp->p", normal_a, normal_b)
+        columns = geometry.columns
+        apex_b = np.take(columns, _apex(topo, topo.pair_b[pairs], fb), axis=1)
+        distance_a = np.einsum("kp,kp->p", normal_a, apex_b) - geometry.offset[fa]
+        self.near_a = np.abs(distance_a) <= limit  # b's apex near a's plane
+        apex_a = np.take(columns, _apex(topo, topo.pair_a[pairs], fa), axis=1)
+        distance_b = np.einsum("kp,kp->p", normal_b, apex_a) - geometry.offset[fb]
+        self.near_b = np.abs(distance_b) <= limit
+        self.ok = (self.dot >= MIN_NORMAL_DOT) & self.near_a & self.near_b
+
+
+def _apex(topo, half_edges, faces):
+    """The vertex of each face that its half-edge does not touch (where the one before starts)."""
+    corner = half_edges - 3 * faces
+    return topo.start[3 * faces + _PREVIOUS_CORNER[corner]]
+
+
+_PREVIOUS_CORNER = np.array([2, 0, 1])
+
+
+def _join_slivers(topo, geometry, test, joins, limit):
+    """Join each sliver that joins nothing else to one neighbour (in joins).
 
     A sliver (a face whose apex lies within the limit of its long edge) has no
     trustworthy normal; it cannot pass the two-way test with a big face at an
     angle, yet lies on that face's plane.  A sliver that joins no neighbour
-    otherwise (by plane key, in_region, or by the full test) joins instead the
-    one neighbour whose
-    plane its apex lies near and whose normal it agrees with best (dot > 0):
-    one join each, so slivers never bridge two planes.  Its region then asks
-    it only to face the same way (geometry.sliver).
+    otherwise (by plane key or by the full test) joins instead the one
+    neighbour whose plane its apex lies near and whose normal it agrees with
+    best (dot > 0): one join each, so slivers never bridge two planes.  Its
+    region then asks it only to face the same way (geometry.sliver).
     """
-    fa, fb = topo.pair_face_a[pairs], topo.pair_face_b[pairs]
-    normal_a = np.take(geometry.normal, fa, axis=1)
-    normal_b = np.take(geometry.normal, fb, axis=1)
-    dot = np.einsum("kp,kp->p", normal_a, normal_b)
-    columns = geometry.columns
-    apex_b = np.take(columns, topo.start[_previous(topo.pair_b[pairs])], axis=1)
-    near_a = np.abs(np.einsum("kp,kp->p", normal_a, apex_b) - geometry.offset[fa]) <= limit
-    apex_a = np.take(columns, topo.start[_previous(topo.pair_a[pairs])], axis=1)
-    near_b = np.abs(np.einsum("kp,kp->p", normal_b, apex_a) - geometry.offset[fb]) <= limit
-    ok = (dot >= MIN_NORMAL_DOT) & near_a & near_b
-    in_region = in_region.copy()
-    in_region[fa[ok]] = True
-    in_region[fb[ok]] = True
-    faces = np.unique(np.concatenate([fa[~ok], fb[~ok]]))
-    faces = faces[~in_region[faces]]
+    fa, fb, ok, dot = test.fa, test.fb, test.ok, test.dot
+    neighbour = joins.neighbour
+    failed = np.flatnonzero(~ok)
+    faces = np.unique(np.concatenate([fa[failed], fb[failed]]))
+    joined_elsewhere = (neighbour.reshape(-1, 3)[faces] != faces[:, None]).any(axis=1)
+    faces = faces[~joined_elsewhere]
     sliver = np.zeros(len(geometry.area), bool)
-    sliver[faces] = _is_sliver(geometry, faces, float(np.min(limit)))
+    sliver[faces] = _is_sliver(geometry, faces, limit)
     sliver_a, sliver_b = sliver[fa], sliver[fb]
     # Candidate joins of a sliver s into its neighbour o: (s, o, dot).
-    s_a = sliver_a & near_b & (dot > 0)  # a's apex near b's plane
-    s_b = sliver_b & near_a & (dot > 0)
+    s_a = sliver_a & test.near_b & (dot > 0)  # a's apex near b's plane
+    s_b = sliver_b & test.near_a & (dot > 0)
     child = np.concatenate([fa[s_a], fb[s_b]])
-    parent = np.concatenate([fb[s_a], fa[s_b]])
+    join = np.concatenate([test.pairs[s_a], test.pairs[s_b]])
     score = np.concatenate([dot[s_a], dot[s_b]])
     order = np.lexsort((-score, child))
     first = np.ones(len(order), bool)
     first[1:] = child[order][1:] != child[order][:-1]
-    child, parent = child[order][first], parent[order][first]
+    child, join = child[order][first], join[order][first]
     geometry.sliver = np.zeros(len(geometry.area), bool)
     geometry.sliver[child] = True
-    return np.concatenate([fa[ok], child]), np.concatenate([fb[ok], parent])
+    neighbour[topo.pair_a[join]] = topo.pair_face_b[join]
+    neighbour[topo.pair_b[join]] = topo.pair_face_a[join]
+    joins.apart = np.setdiff1d(joins.apart, join)
 
 
 def _is_sliver(geometry, faces, limit):
     """Whether each face's height over its longest edge is within limit."""
-    corners = np.take(geometry.corners, faces, axis=-1)
+    corners = geometry.corners(faces)
     longest = np.zeros(len(faces))
     for i in range(3):
         edge = corners[:, (i + 1) % 3] - corners[:, i]
@@ -480,12 +635,12 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     regions = _Regions(joinable, geometry, tolerance - chain_tol, face_error, keep_faces)
     for _ in range(len(tris) + 1):  # each round sets at least one more face aside
         if regions.bad_faces.size:
-            regions.set_aside(regions.bad_faces, keep_faces)
+            regions.set_aside(regions.bad_faces)
             continue
         boundary = _RegionBoundary(topo, regions, locked)
         if not boundary.pinched_faces.size:
             break
-        regions.set_aside(boundary.pinched_faces, keep_faces)
+        regions.set_aside(boundary.pinched_faces)
     else:
         raise RuntimeError("simplify: regions did not settle (a bug)")
     # A chain may use what both its regions leave (at least chain_tol).
@@ -505,14 +660,18 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     return _PassResult(new_faces, new_error, np.empty(0, np.int64), info)
 
 
-def _components(n, a, b):
-    """Connected components of n nodes joined by the edges (a, b): (count, int64 labels)."""
+def _components(graph):
+    """Connected components of the faces, graph[3 f + k] (k < 3) being neighbours
+    of face f (or f itself): (count, int64 labels), numbered in the order of
+    their first face.  The graph is already in CSR form (three entries a face)."""
     from scipy import sparse
     from scipy.sparse.csgraph import connected_components
 
-    graph = sparse.coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n)).tocsr()
-    count, label = connected_components(graph, directed=False)
-    return count, label.astype(np.int64)  # (int32 * int64 scalar stays int32 in NumPy 1)
+    n = len(graph) // 3
+    indptr = np.arange(0, len(graph) + 1, 3, dtype=np.int32)
+    matrix = sparse.csr_matrix((np.ones(len(graph), np.int8), graph, indptr), shape=(n, n))
+    count, labels = connected_components(matrix, directed=False)
+    return int(count), labels.astype(np.int64)  # (int32 * int64 scalar stays int32 in NumPy 1)
 
 
 class _Regions:
@@ -522,18 +681,17 @@ class _Regions:
     the chains are promised).
     """
 
-    def __init__(self, joinable, geometry, budget, face_error, keep_faces):
-        a, b = joinable
-        if keep_faces.any():
-            free = ~(keep_faces[a] | keep_faces[b])
-            a, b = a[free], b[free]
-        self._joinable, self._geometry, self._face_error = joinable, geometry, face_error
-        self._budget = budget
-        n_faces = len(keep_faces)
-        self.count, self.label = _components(n_faces, a, b)
-        (self.size, self.normal, self.deviation, self.min_dot, self.in_error,
-         self.face_distance, self.face_dot) = _fit_planes(self.label, self.count, geometry,
-                                                          face_error, None)
+    def __init__(self, joins, geometry, budget, face_error, keep_faces):
+        graph = joins.neighbour
+        if keep_faces.any():  # a kept face joins nothing
+            own = np.repeat(np.arange(len(keep_faces), dtype=graph.dtype), 3)
+            graph = np.where(keep_faces[graph] | keep_faces[own], own, graph)
+        self._joins, self._geometry, self._face_error = joins, geometry, face_error
+        self._budget, self._keep = budget, keep_faces
+        self.count, self.label = _components(graph)
+        (self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset,
+         self._high, self._low, self._face_dot) = _fit_planes(self.label, self.count, geometry,
+                                                              face_error, None)
         self._find_bad()
 
     @property
@@ -542,7 +700,7 @@ class _Regions:
 
     def _find_bad(self):
         bad_region = self.merged & ((self.in_error + 2.0 * self.deviation > self._budget)
-                                    | (self.min_dot < MIN_NORMAL_DOT))
+                                    | self.turned)
         self.bad_faces = np.empty(0, np.int64)
         if bad_region.any():
             # Its faces that break the budget alone (too far from the plane, or
@@ -552,75 +710,103 @@ class _Regions:
             faces = np.flatnonzero(bad_region[self.label])
             error = self._face_error if np.ndim(self._face_error) == 0 else \
                 self._face_error[faces]
-            worst = ((error + 2.0 * self.face_distance[faces] > self._budget)
+            worst = ((error + 2.0 * self._face_distance(faces) > self._budget)
                      | (error + 2.0 * self.deviation[self.label[faces]] > self._budget)
-                     | (self.face_dot[faces] < MIN_NORMAL_DOT))
+                     | (self._face_dot[faces] < MIN_NORMAL_DOT))
             self.bad_faces = faces[worst]
 
-    def set_aside(self, faces, keep_faces):
-        """Keep these faces as they are and form again the regions they were in."""
+    def pairs_apart(self, topo):
+        """The pairs (indices into topo.pair_*) whose faces lie in different
+        regions, ascending.  Only pairs not joined, or at a kept face, can."""
+        pairs = self._joins.apart
+        if self._keep.any():
+            kept = self._keep
+            at_kept = np.flatnonzero(kept[topo.pair_face_a] | kept[topo.pair_face_b])
+            pairs = np.union1d(pairs, at_kept)
+        label = self.label
+        return pairs[label[topo.pair_face_a[pairs]] != label[topo.pair_face_b[pairs]]]
+
+    def _face_distance(self, faces):
+        """The largest distance of each face's corners to its region's plane."""
+        offset = self._offset[self.label[faces]]
+        return np.maximum(self._high[faces] - offset, offset - self._low[faces])
+
+    def set_aside(self, faces):
+        """Keep these faces as they are (in keep_faces) and form again the regions
+        they were in."""
+        keep_faces = self._keep
         if keep_faces[faces].all():
             raise RuntimeError("simplify: a face to set aside already was (a bug)")
         keep_faces[faces] = True
         affected = np.zeros(self.count, bool)
         affected[self.label[faces]] = True
         members = np.flatnonzero(affected[self.label])
-        local = np.full(len(self.label), -1, np.int64)
+        local = np.full(len(self.label), -1, np.int32)
         local[members] = np.arange(len(members))
-        a, b = self._joinable
-        la, lb = local[a], local[b]
-        use = (la >= 0) & (lb >= 0)
-        use &= ~(keep_faces[a] | keep_faces[b])
-        count, label = _components(len(members), la[use], lb[use])
+        neighbour = self._joins.neighbour.reshape(-1, 3)[members]
+        own = np.arange(len(members), dtype=np.int32)[:, None]
+        use = (local[neighbour] >= 0) & ~keep_faces[neighbour] & ~keep_faces[members][:, None]
+        graph = np.where(use, local[neighbour], own).ravel()
+        count, label = _components(graph)
         fit = _fit_planes(label, count, self._geometry, self._face_error, members)
         self.label[members] = label + self.count
         self.size[affected] = 0  # the old regions are now empty
-        self.size, self.normal, self.deviation, self.min_dot, self.in_error = (
+        self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset = (
             np.concatenate([old, new]) for old, new in
-            zip((self.size, self.normal, self.deviation, self.min_dot, self.in_error), fit[:5]))
-        self.face_distance[members], self.face_dot[members] = fit[5], fit[6]
+            zip((self.size, self.normal, self.deviation, self.turned, self.in_error,
+                 self._offset), fit[:6]))
+        self._high[members], self._low[members], self._face_dot[members] = fit[6:]
         self.count += count
         self._find_bad()
 
 
 def _fit_planes(label, count, geometry, face_error, faces):
-    """Per region (size, normal (R, 3), deviation, min_dot, in_error), per face
-    (distance to its region's plane, dot of its normal with that plane's).
+    """Per region (size, normal (R, 3), deviation, turned, in_error, offset),
+    per face (its highest and lowest corner along its region's normal, and the
+    dot of its normal with that normal).  turned: whether one of the region's
+    faces turns away from its normal (a dot below MIN_NORMAL_DOT).
 
     faces: the faces that label is for (None: all).
     """
     def of(x):
         return x if faces is None else np.take(x, faces, axis=-1)
 
-    cross, area, corners, face_normal_in = (of(geometry.cross), of(geometry.area),
-                                            of(geometry.corners), of(geometry.normal))
+    cross, area = of(geometry.cross), of(geometry.area)
     size = np.bincount(label, minlength=count)
     normal = np.stack([np.bincount(label, cross[k], count) for k in range(3)])
     length = np.sqrt(np.einsum("kr,kr->r", normal, normal))
     normal /= np.where(length > 0, length, 1.0)
-    face_normal = np.take(normal, label, axis=1)
     # Heights of the corners along the region's normal; the plane passes
     # through the area-weighted mean height of the faces' centroids.
-    height = [np.einsum("kf,kf->f", face_normal, corners[:, c]) for c in range(3)]
+    n = len(label)
+    weighted_height, high, low, face_dot = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for part in _blocks(n):
+        these = part if faces is None else faces[part]
+        face_normal = np.take(normal, label[part], axis=1)
+        corners = geometry.corners(these)
+        h0, h1, h2 = (np.einsum("kf,kf->f", face_normal, corners[:, c]) for c in range(3))
+        centroid_height = (h0 + h1 + h2) / 3.0
+        np.multiply(area[part], centroid_height, out=weighted_height[part])
+        np.maximum(np.maximum(h0, h1, out=high[part]), h2, out=high[part])
+        np.minimum(np.minimum(h0, h1, out=low[part]), h2, out=low[part])
+        face_dot[part] = np.einsum("kf,kf->f", geometry.normal[:, these], face_normal)
     weight = np.bincount(label, area, count)
-    centroid_height = (height[0] + height[1] + height[2]) / 3.0
-    offset = np.bincount(label, area * centroid_height, count) / np.where(weight > 0, weight,
-                                                                             1.0)
-    face_offset = np.take(offset, label)
-    distance = np.abs(height[0] - face_offset)
-    for c in (1, 2):
-        np.maximum(distance, np.abs(height[c] - face_offset), out=distance)
-    deviation = _max_by(label, distance, count)
-    face_dot = np.einsum("kf,kf->f", face_normal_in, face_normal)
+    offset = np.bincount(label, weighted_height, count) / np.where(weight > 0, weight, 1.0)
+    # The largest distance of a corner to the plane: rounding is monotonic, so
+    # it is that of the region's highest or lowest corner, the same number
+    # as the largest |height - offset| over the corners one by one.
+    deviation = np.maximum(_max_by(label, high, count) - offset,
+                           offset - _min_by(label, low, count))
     sliver = getattr(geometry, "sliver", None)
     if sliver is not None and sliver.any():  # a sliver need only face the same way
         face_dot = np.where(of(sliver) & (face_dot > 0), 1.0, face_dot)
-    min_dot = -_max_by(label, -face_dot, count)
+    turned = np.zeros(count, bool)
+    turned[label[np.flatnonzero(face_dot < MIN_NORMAL_DOT)]] = True
     if np.ptp(face_error) == 0:
         in_error = np.full(count, float(face_error[0]))
     else:
         in_error = _max_by(label, of(face_error), count)
-    return size, normal.T, deviation, min_dot, in_error, distance, face_dot
+    return size, normal.T, deviation, turned, in_error, offset, high, low, face_dot
 
 
 def _max_by(label, values, count):
@@ -629,10 +815,10 @@ def _max_by(label, values, count):
     return out
 
 
-def _previous(h):
-    """The half-edge before h in its face."""
-    corner = h % 3
-    return h - corner + (corner + 2) % 3
+def _min_by(label, values, count):
+    out = np.full(count, np.inf)
+    np.minimum.at(out, label, values)
+    return out
 
 
 class _RegionBoundary:
@@ -653,14 +839,14 @@ class _RegionBoundary:
     def __init__(self, topo, regions, locked):
         label, merged = regions.label, regions.merged
         n_vertices = len(locked)
-        differ = np.take(label, topo.pair_face_a) != np.take(label, topo.pair_face_b)
-        edges = np.concatenate([topo.pair_a[differ], topo.pair_b[differ], topo.open])
+        apart = regions.pairs_apart(topo)
+        edges = np.concatenate([topo.pair_a[apart], topo.pair_b[apart], topo.open])
         edge_region = label[edges // 3]
         edge_merged = merged[edge_region]
         edge_start = topo.start[edges]
 
         out_count = np.bincount(edge_start, minlength=n_vertices)
-        interior_vertex = topo.used & (out_count == 0)
+        interior_vertex = out_count == 0  # (every vertex is used: see simplify)
         # Vertices left by exactly two boundary half-edges: their two regions.
         two = out_count[edge_start] == 2
         two_edges = np.flatnonzero(two)
@@ -671,13 +857,13 @@ class _RegionBoundary:
         self.chain_vertex = np.zeros(n_vertices, bool)
         self.chain_vertex[sorted_start[0::2][chain_like]] = True
         self.chain_vertex &= ~locked
-        self.corner = topo.used & ~interior_vertex & ~self.chain_vertex
+        self.corner = ~interior_vertex & ~self.chain_vertex
         self.region_count = regions.count
 
         self.half_edges = edges[edge_merged]
         self.region_of = edge_region[edge_merged]
         self.start = edge_start[edge_merged]
-        self.end = topo.end[self.half_edges]
+        self.end = topo.end_of(self.half_edges)
         self.next = self._next_in_loop(n_vertices)
         # A region whose boundary passes twice through one vertex, or that holds
         # a locked vertex inside, is not a disk with holes whose inner vertices
@@ -755,12 +941,12 @@ class _Chains:
         self.tail = _jump(np.where(end_kept, index, boundary.next), end_kept)
         self.kept = kept
         self.has_head = start_kept[self.head]
-        a = verts[boundary.start[self.head]]
-        b = verts[boundary.end[self.tail]]
-        p = verts[boundary.start]
+        inner = np.flatnonzero(~start_kept & self.has_head)
+        p = boundary.start[inner]
+        a = boundary.start[self.head[inner]]
+        b = boundary.end[self.tail[inner]]
         self.deviation = np.zeros(len(verts))
-        inner = ~start_kept & self.has_head
-        self.deviation[boundary.start[inner]] = _segment_distance(p[inner], a[inner], b[inner])
+        self.deviation[p] = _segment_distance(verts[p], verts[a], verts[b])
         self.start_kept = start_kept
 
     def to_split(self, chain_limit, every_far=False):
@@ -938,7 +1124,7 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     faces = np.concatenate([kept_faces, loops.vertex[rows]])
     error = np.concatenate([face_error[keep], region_error[loops.region[rows[:, 0]]]])
     unsound = _unsound_regions(faces, len(kept_faces), loops.region[rows[:, 0]],
-                               topo.start[topo.open], topo.end[topo.open], len(verts))
+                               topo.start[topo.open], topo.end_of(topo.open), len(verts))
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
     return faces, error, np.empty(0, np.int64)

@@ -225,6 +225,32 @@ def test_the_rounded_plane_keys_change_nothing(monkeypatch):
     assert np.array_equal(fast.source_vertex, slow.source_vertex)
 
 
+def _same_result(a, b):
+    return (np.array_equal(a.faces, b.faces) and np.array_equal(a.source_vertex, b.source_vertex)
+            and np.array_equal(a.face_error, b.face_error) and a.info == b.info)
+
+
+@pytest.mark.parametrize("shape", ["sponge", "rock"])
+def test_the_speed_paths_change_nothing(monkeypatch, curved_meshes, shape):
+    """Tiny odd blocks and the argsort pairing (keys too large to pack) give the
+    result bit for bit."""
+    import sdfmesh.simplify as module
+
+    if shape == "sponge":
+        verts, faces = voxel_surface(menger_occupancy(2), spacing=0.1)
+        verts = (verts @ rotation(3).T + 0.3).astype(np.float32)
+        tolerance = 1e-3
+    else:
+        verts, faces = curved_meshes["rock"]
+        tolerance = 0.02  # slivers, regions set aside
+    fast = simplify(verts, faces, tolerance)
+    monkeypatch.setattr(module, "BLOCK", 7)
+    assert _same_result(fast, simplify(verts, faces, tolerance))
+    monkeypatch.undo()
+    monkeypatch.setattr(module, "_index_bits", lambda m, n_vertices: 0)
+    assert _same_result(fast, simplify(verts, faces, tolerance))
+
+
 def test_a_broken_triangulation_is_caught_and_its_region_kept(monkeypatch):
     """Plant a fault: the bulk triangulator turns one triangle inside out.
 
