@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -35,14 +36,17 @@ def run_once(scene: Path, resolution: int, flags: list[str], folder: Path) -> di
     out, report = folder / "mesh.glb", folder / "report.json"
     command = [sys.executable, "-m", "sdfmesh.cli", "mesh", str(scene), "--resolution",
                str(resolution), "-o", str(out), "--report", str(report), "-q", *flags]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     proc = subprocess.run(command, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its own children
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed ({proc.returncode}): {proc.stderr.strip()}")
     r = json.loads(report.read_text())
     simplified = r.get("simplified") or {}
-    return {"wall": wall, "triangles": r["triangles"], "genus": r["genus"],
+    return {"wall": wall, "cpu": cpu, "triangles": r["triangles"], "genus": r["genus"],
             "peak": r["peak_memory_bytes"], "bytes": out.stat().st_size,
             "after": simplified.get("hausdorff_to_sdf_voxels")}
 
@@ -71,16 +75,20 @@ def main(argv=None) -> int:
     print(f"\n`sdfmesh mesh {Path(args.scene).name} --resolution {args.resolution}`, whole "
           f"commands, {args.runs} interleaved runs each; 1-minute load average "
           f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores here).\n")
-    print(f"| flags | wall s (median) | runs | x {names[0]} (median of run pairs) | triangles "
-          "| genus | file MB | peak GiB | Hausdorff after (voxels) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"| flags | wall s (median) | runs | x {names[0]} (median of run pairs) | CPU s "
+          f"(median) | CPU x {names[0]} | triangles | genus | file MB | peak GiB | "
+          "Hausdorff after (voxels) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in names:
         rs = results[name]
         walls = [r["wall"] for r in rs]
         ratio = statistics.median(r["wall"] / b["wall"] for r, b in zip(rs, base))
+        cpu = statistics.median(r["cpu"] for r in rs)
+        cpu_ratio = statistics.median(r["cpu"] / b["cpu"] for r, b in zip(rs, base))
         after = rs[0]["after"]
         print(f"| {name or 'default'} | {statistics.median(walls):.2f} | "
-              f"{', '.join(f'{w:.1f}' for w in walls)} | {ratio:.2f} | {rs[0]['triangles']:,} | "
+              f"{', '.join(f'{w:.1f}' for w in walls)} | {ratio:.2f} | {cpu:.1f} | "
+              f"{cpu_ratio:.2f} | {rs[0]['triangles']:,} | "
               f"{rs[0]['genus']} | {rs[0]['bytes'] / 1e6:.1f} | "
               f"{max(r['peak'] for r in rs) / 2 ** 30:.2f} | "
               f"{'—' if after is None else f'{after:.3f}'} |")
