@@ -1232,43 +1232,81 @@ def _flip_flat_triangles(flat, local, min_area, max_flips=1000):
     """Remove flat triangles by flips; None if some cannot be removed.
 
     Where several flat triangles lie side by side along one line, a flip may
-    only work once its neighbour has been fixed, so each round tries them all.
+    only work once its neighbour has been fixed, so after every flip the flat
+    triangles are tried again from the first.  A flip changes two rows, so the
+    rest is kept up to date row by row, in plain Python: a polygon of the
+    sponge's faces needs thousands of flips, and whole-array passes per flip
+    took most of the whole-mesh pass.
     """
+    doubled = _doubled_area(flat[local[:, 0]], flat[local[:, 1]], flat[local[:, 2]])
+    if not np.any(doubled <= min_area):
+        return local
+    polygon = _FlipState(flat, local, min_area)
     for _ in range(max_flips):
-        doubled = _doubled_area(flat[local[:, 0]], flat[local[:, 1]], flat[local[:, 2]])
-        bad = np.flatnonzero(doubled <= min_area)
-        if not bad.size:
-            return local
-        if not any(_flip_one(flat, local, t) for t in bad):
+        if not polygon.bad:
+            return np.asarray(polygon.tris, dtype=local.dtype).reshape(-1, 3)
+        if not any(polygon.flip(t) for t in sorted(polygon.bad)):
             return None
     return None
 
 
-def _flip_one(flat, local, t):
-    """Split the neighbour across the long edge of flat triangle t at its middle point.
+class _FlipState:
+    """A triangulation's rows, who holds each directed edge, and its flat rows."""
 
-    t = (a, b, m) with m on the segment a b; its neighbour (b, a, x) becomes
-    (b, m, x) and (m, a, x), which cover the same area and use every edge of
-    the two old triangles' outline once.
-    """
-    corners = local[t]
-    p = flat[corners]
-    lengths = [np.sum((p[(k + 1) % 3] - p[k]) ** 2) for k in range(3)]
-    k = int(np.argmax(lengths))  # the long edge runs corners[k] -> corners[k+1]
-    a, b, m = corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]
-    # The neighbour holds the same edge the other way round: b -> a (the first
-    # such corner, row by row; a whole-array search, as polygons reach thousands
-    # of triangles).
-    rows, cols = np.nonzero((local == b) & (np.roll(local, -1, axis=1) == a))
-    if not rows.size:
-        return False  # the long edge is on the region's boundary: the polygon is not valid
-    u, j = rows[0], cols[0]
-    x = local[u, (j + 2) % 3]
-    first, second = np.array([b, m, x]), np.array([m, a, x])
-    if (_doubled_area(*flat[first]) <= 0) or (_doubled_area(*flat[second]) <= 0):
-        return False
-    local[t], local[u] = first, second
-    return True
+    def __init__(self, flat, local, min_area):
+        self.xy = flat.tolist()
+        self.tris = local.tolist()
+        self.min_area = min_area
+        self.holders: dict[tuple[int, int], set[int]] = {}
+        for row, tri in enumerate(self.tris):
+            self._hold(row, tri)
+        self.bad = {row for row, tri in enumerate(self.tris) if self._area(*tri) <= min_area}
+
+    def _area(self, a, b, c):  # _doubled_area, in the same operations
+        (ax, ay), (bx, by), (cx, cy) = self.xy[a], self.xy[b], self.xy[c]
+        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+    def _hold(self, row, tri, drop=False):
+        for k in range(3):
+            edge = (tri[k], tri[(k + 1) % 3])
+            if drop:
+                self.holders[edge].discard(row)
+            else:
+                self.holders.setdefault(edge, set()).add(row)
+
+    def flip(self, t) -> bool:
+        """Split the neighbour across the long edge of flat triangle t at its middle point.
+
+        t = (a, b, m) with m on the segment a b; its neighbour (b, a, x) becomes
+        (b, m, x) and (m, a, x), which cover the same area and use every edge of
+        the two old triangles' outline once.
+        """
+        corners = self.tris[t]
+        p = [self.xy[c] for c in corners]
+        lengths = [(p[(k + 1) % 3][0] - p[k][0]) ** 2 + (p[(k + 1) % 3][1] - p[k][1]) ** 2
+                   for k in range(3)]
+        k = lengths.index(max(lengths))  # the long edge runs corners[k] -> corners[k+1]
+        a, b, m = corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]
+        # The neighbour holds the same edge the other way round: b -> a (the first row).
+        rows = self.holders.get((b, a))
+        if not rows:
+            return False  # the long edge is on the region's boundary: the polygon is not valid
+        u = min(rows)
+        row = self.tris[u]
+        j = next(j for j in range(3) if row[j] == b and row[(j + 1) % 3] == a)
+        x = row[(j + 2) % 3]
+        first, second = [b, m, x], [m, a, x]
+        if self._area(*first) <= 0 or self._area(*second) <= 0:
+            return False
+        for r, new in ((t, first), (u, second)):
+            self._hold(r, self.tris[r], drop=True)
+            self.tris[r] = new
+            self._hold(r, new)
+            if self._area(*new) <= self.min_area:
+                self.bad.add(r)
+            else:
+                self.bad.discard(r)
+        return True
 
 
 def _compact(vertices, faces, face_error) -> Simplified:
