@@ -62,10 +62,9 @@ def _solid_lookup(level: int):
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
     table = _solid(grid, level).reshape(n + 2, n + 2, n + 2)
 
-    def solid_at(c):
-        inside = np.all((c >= -1) & (c <= n), axis=1)
+    def solid_at(c):  # farther cells clip onto the border, which is empty like them
         k = np.clip(c, -1, n) + 1
-        return table[k[:, 0], k[:, 1], k[:, 2]] & inside
+        return table[k[:, 0], k[:, 1], k[:, 2]]
     return solid_at
 
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import certify
-from .bricks import BrickMesh, BrickPlan, simplify_brick
+from .bricks import (BrickMesh, BrickPlan, certify_only, measure_brick, sample_and_mesh,
+                     simplify_brick)
 from .errors import NothingToMesh, UsageError
 
 
@@ -117,10 +118,8 @@ class Assembler:
         self.face_errors: list[np.ndarray] = []  # simplified bricks' distance bounds, in order
         self.surface_samples: list[np.ndarray] = []  # and some of their vertices from before
         self.triangles_meshed = 0  # before simplification
-        self.bricks_added = 0
 
     def add(self, piece: BrickMesh | None, elsewhere: bool = False):
-        self.bricks_added += 1
         if piece is None:  # not sampled: it could hold no surface
             return
         if elsewhere:
@@ -197,18 +196,19 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    from .bricks import certify_only, measure_brick, sample_and_mesh
-
     indices = list(range(len(plan)) if indices is None else indices)
     total = len(indices)
     assembler = Assembler(total, triangles_hint, sink)
     simplifying = deque()  # (future) of certified bricks, in order
+    welded = 0
 
     def weld_oldest():
+        nonlocal welded
         piece = simplifying.popleft().result()
         assembler.add(None if piece is None else measure_brick(worker, plan, piece))
+        welded += 1
         if progress:
-            progress(assembler.bricks_added, total)
+            progress(welded, total)
 
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as sampler, \
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-simplify") as simplifier:

@@ -2,7 +2,7 @@
 // An estimate, not a bound in the strict sense; see nodes.py for the measured
 // Lipschitz factor.  Lanes that escaped keep their values (masks, no branches).
 // The whole-power form is the hottest code of a Mandelbulb render: it is written
-// with inline_math.cl's operators (?:, vsqrt, vany, vlog), no builtin calls.
+// with inline_math.cl's operators (?:, lengths by vsqrt, vany, vlog), no builtin calls.
 
 // (c + i s)^n for a whole n >= 1, by repeated squaring: cos and sin of n times
 // the angle whose cosine and sine are c and s.  (n = 8: three squarings.)
@@ -49,11 +49,11 @@ inline vreal whole_power(vreal x, int n) {
 inline vreal sd_mandelbulb_whole(vreal px, vreal py, vreal pz, int power, int iterations) {
     vreal x = px, y = py, z = pz;
     vreal dr = 1;
-    vreal r = vsqrt(x * x + y * y + z * z);
+    vreal r = vlength3(x, y, z);
     for (int i = 0; i < iterations; i++) {
         vmask active = r <= 2;
         if (!vany(active)) break;
-        vreal rho = vsqrt(x * x + y * y);
+        vreal rho = vlength2(x, y);
         vmask axis = rho > 0;
         vreal inv_rho = 1 / rho;
         vreal cp = axis ? x * inv_rho : (vreal)1, sp = axis ? y * inv_rho : (vreal)0;
@@ -65,7 +65,7 @@ inline vreal sd_mandelbulb_whole(vreal px, vreal py, vreal pz, int power, int it
         x = active ? zs * cp + px : x;
         y = active ? zs * sp + py : y;
         z = active ? zc + pz : z;
-        r = vsqrt(x * x + y * y + z * z);
+        r = vlength3(x, y, z);
     }
     vreal rs = vmax(r, (vreal)(real)1e-20);
     return (real)0.5 * vlog(rs) * rs / dr;
