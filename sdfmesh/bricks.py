@@ -110,6 +110,7 @@ class BrickMesh:
     # which takes the place of marching cubes' once that is certified (origin: the
     # marching-cubes triangle each comes from, for its part)
     sharp_stats: dict = field(default_factory=dict)
+    sharp_input: tuple | None = None  # (samples with halo, node, axis, keys) until it is sharpened
     face_error: np.ndarray | None = None  # (F,) after simplification: each face's distance bound
     surface_sample: np.ndarray | None = None  # a few vertices from before it, to measure against
     triangles_meshed: int = 0  # triangles before simplification
@@ -201,13 +202,30 @@ class BrickMesher:
         self.sampler = BrickSampler(evaluator)
         self.mesher = meshers.check_mesher(mesher)
         self.certifier = certify.Certifier(evaluator.runtime)
-        self.hermite = sharp.HermiteSampler(evaluator)
         self.keep_parts = keep_parts
         self.rng = np.random.default_rng(0)
+        self._hermite = None
+
+    @property
+    def hermite(self) -> sharp.HermiteSampler:
+        """Sharp features' kernels, on an evaluator and a queue of their own (made when first
+        asked for): stream.py sharpens one brick while the sampler's kernels run the next."""
+        if self._hermite is None:
+            ev = self.sampler.evaluator
+            own = Evaluator(ev.root, precision=ev.compiled.precision,
+                            runtime=ev.runtime.with_own_queue(), generated=ev.generated)
+            self._hermite = sharp.HermiteSampler(own)
+        return self._hermite
+
+    @property
+    def side_evaluations(self) -> int:
+        """SDF evaluations made by the sharp features' evaluator (beside the sampler's)."""
+        return 0 if self._hermite is None else self._hermite.evaluator.evaluations
 
 
 def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
-    """Sample, mesh and certify one brick; None when it cannot hold surface (not sampled)."""
+    """Sample, mesh (sharpen) and certify one brick; None when it cannot hold surface (not
+    sampled)."""
     piece = sample_and_mesh(worker, plan, index)
     return piece if piece is None else certify_brick(worker, plan, piece)
 
@@ -215,8 +233,10 @@ def mesh_brick(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | 
 def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMesh | None:
     """The first half of a brick's work: samples, marching cubes, keys, vertex errors.
 
-    It uses the evaluator's kernels and queue only, the second half the
-    certificate's, so two bricks can be in flight at once (stream.py)."""
+    It uses the sampler's kernels and queue only; the second half (sharp features,
+    the certificate) uses kernels and queues of its own, so two bricks can be in
+    flight at once (stream.py).  With sharp features the samples stay with the
+    piece until sharpen_brick has used them."""
     timings = {}
     clock = time.perf_counter()
     evaluator = worker.sampler.evaluator
@@ -254,27 +274,46 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     piece.on_seam = _on_brick_faces(node, axis, cells) & on_edge
     piece.keys = global_keys(node + start, axis, grid.shape)
     if plan.sharp:
-        clock = time.perf_counter()
-        piece.sharpened, piece.sharp_stats = _sharpen(worker, plan, start, sampled, node, axis,
-                                                      faces, piece.keys)
-        timings["sharp"] = time.perf_counter() - clock
+        piece.sharp_input = (sampled, node, axis, piece.keys.copy())
     del sampled
     piece.keys[~on_edge] = -1  # never looked up: only seam vertices are
     piece.verts = _scene_units(grid, start, local)
     piece.faces = faces
     piece.local_keys = certify.pack_keys(node, axis) if on_edge.all() else None
-    timings["mesh"] = time.perf_counter() - clock - timings.get("sharp", 0.0)
-    clock = time.perf_counter()
-    final = piece.verts if piece.sharpened is None else piece.sharpened[0]
-    piece.max_value = float(np.abs(evaluator.points(final)).max())
+    timings["mesh"] = time.perf_counter() - clock
+    if not plan.sharp:  # else measured on the sharp vertices
+        clock = time.perf_counter()
+        piece.max_value = float(np.abs(evaluator.points(piece.verts)).max())
+        timings["measure"] = time.perf_counter() - clock
     piece.evaluated = evaluator.evaluations - evaluated_before
-    timings["measure"] = time.perf_counter() - clock
+    return piece
+
+
+def sharpen_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+    """With sharp features, the brick's sharp mesh from its samples (they are let go
+    after), and the SDF at its vertices; on the sharp features' own kernels and queue."""
+    if piece.sharp_input is None:
+        return piece
+    sampled, node, axis, keys = piece.sharp_input
+    piece.sharp_input = None
+    evaluator = worker.hermite.evaluator
+    evaluated_before = evaluator.evaluations
+    clock = time.perf_counter()
+    piece.sharpened, piece.sharp_stats = _sharpen(worker, plan, plan.start(piece.index), sampled,
+                                                  node, axis, piece.faces, keys)
+    del sampled
+    piece.timings["sharp"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    piece.max_value = float(np.abs(evaluator.points(piece.sharpened[0])).max())
+    piece.timings["measure"] = time.perf_counter() - clock
+    piece.evaluated += evaluator.evaluations - evaluated_before
     return piece
 
 
 def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
-    """The second half: the brick's certificate, its simplification (with a
-    tolerance) and its volume and area."""
+    """The second half: sharp features (when asked for), the brick's certificate, its
+    simplification (with a tolerance) and its volume and area."""
+    sharpen_brick(worker, plan, piece)
     certify_only(worker, plan, piece)
     simplify_brick(plan, piece)
     return measure_brick(worker, plan, piece)
@@ -370,7 +409,7 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
         return (moved - grid.origin) / grid.h - start
 
     def distance(points):  # brick voxel coordinates -> |f| / L in voxels
-        values = worker.sampler.evaluator.points(grid.origin + grid.h * (start + points))
+        values = worker.hermite.evaluator.points(grid.origin + grid.h * (start + points))
         return np.abs(values) / (plan.lipschitz_finite * grid.h)
 
     cells = np.asarray(sampled.shape) - 2 * halo - 1

@@ -24,7 +24,9 @@ from .grid import Grid, plan_grid
 # its edge tables).
 BYTES_PER_TRIANGLE = 40
 BYTES_PER_TRIANGLE_MANIFOLD3D = 75
-BRICK_COPIES = 4  # a brick's samples, Flying Edges' scratch and the NumPy temporaries
+# A brick's samples, Flying Edges' scratch and the NumPy temporaries, and with sharp
+# features the brick before's samples, kept while it is sharpened (stream.py).
+BRICK_COPIES = 5
 
 
 class MemoryBudgetExceeded(UsageError):

@@ -312,7 +312,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "specks": specks,
         "specks_removed": specks_removed,
         "smallest_part_volume": float(volumes.min()) if len(volumes) else None,
-        "evaluations": evaluator.evaluations + streamed.evaluated_elsewhere,
+        "evaluations": (evaluator.evaluations + worker.side_evaluations
+                        + streamed.evaluated_elsewhere),
         "cluster_workers": None if client is None else len(client.scheduler_info()["workers"]),
         "device": runtime.info.label,
         "timings": watch.finish(),

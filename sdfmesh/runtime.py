@@ -12,6 +12,7 @@ the scene that produced it.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import re
@@ -127,6 +128,13 @@ class Runtime:
         self.context = cl.Context([device])
         self.queue = cl.CommandQueue(self.context)
         self._programs: dict[tuple[str, tuple[str, ...]], object] = {}
+
+    def with_own_queue(self) -> Runtime:
+        """The same device, context and built programs with a command queue of its own,
+        for kernels that run beside this one's from another thread."""
+        twin = copy.copy(self)  # shares the program cache
+        twin.queue = self.cl.CommandQueue(self.context)
+        return twin
 
     def build(self, source: str, double: bool = False, defines: dict | None = None,
               options: tuple[str, ...] = ()):

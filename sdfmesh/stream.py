@@ -16,7 +16,7 @@ import numpy as np
 
 from . import certify
 from .bricks import (BrickMesh, BrickPlan, certify_only, measure_brick, sample_and_mesh,
-                     simplify_brick)
+                     sharpen_brick, simplify_brick)
 from .errors import NothingToMesh, UsageError
 
 
@@ -188,10 +188,11 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
 
     Bricks go through stages on threads of their own, so that no core waits for
     another's stage (the kernels, VTK and most NumPy calls release the GIL):
-    while one brick is certified and welded here, the next is sampled and meshed
-    on a second thread and, with a tolerance, the one before is simplified on a
-    third (the longest stage then; NumPy alone, no OpenCL queue).  At most three
-    bricks are in flight; they are welded in order, so the mesh is the same.
+    while one brick is sharpened (with sharp features), certified and welded here,
+    the next is sampled and meshed on a second thread and, with a tolerance, the
+    one before is simplified on a third (NumPy alone, no OpenCL queue).  Each
+    stage has kernels and a queue of its own.  At most three bricks are in flight;
+    they are welded in order, so the mesh is the same.
     """
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
@@ -218,6 +219,7 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
             if n + 1 < total:
                 ahead = sampler.submit(sample_and_mesh, worker, plan, indices[n + 1])
             if piece is not None:
+                sharpen_brick(worker, plan, piece)
                 certify_only(worker, plan, piece)
             simplifying.append(simplifier.submit(_simplified, plan, piece))
             if len(simplifying) > 1:
