@@ -281,11 +281,9 @@ def sample_and_mesh(worker: BrickMesher, plan: BrickPlan, index: int) -> BrickMe
     piece.faces = faces
     piece.local_keys = certify.pack_keys(node, axis) if on_edge.all() else None
     timings["mesh"] = time.perf_counter() - clock
-    if not plan.sharp:  # else measured on the sharp vertices
-        clock = time.perf_counter()
-        piece.max_value = float(np.abs(evaluator.points(piece.verts)).max())
-        timings["measure"] = time.perf_counter() - clock
     piece.evaluated = evaluator.evaluations - evaluated_before
+    if not (plan.sharp or plan.tolerance):  # else measured on the vertices that stay
+        _measure_vertices(evaluator, piece, piece.verts)
     return piece
 
 
@@ -303,11 +301,18 @@ def sharpen_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
                                                   node, axis, piece.faces, keys)
     del sampled
     piece.timings["sharp"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    piece.max_value = float(np.abs(evaluator.points(piece.sharpened[0])).max())
-    piece.timings["measure"] = time.perf_counter() - clock
     piece.evaluated += evaluator.evaluations - evaluated_before
+    if not plan.tolerance:  # else measured on the vertices that stay
+        _measure_vertices(evaluator, piece, piece.sharpened[0])
     return piece
+
+
+def _measure_vertices(evaluator: Evaluator, piece: BrickMesh, verts: np.ndarray):
+    """The largest |f| at the brick's vertices (the report's vertex error)."""
+    before, clock = evaluator.evaluations, time.perf_counter()
+    piece.max_value = float(np.abs(evaluator.points(verts)).max())
+    piece.evaluated += evaluator.evaluations - before
+    piece.timings["measure"] = piece.timings.get("measure", 0.0) + time.perf_counter() - clock
 
 
 def certify_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
@@ -350,12 +355,17 @@ def simplify_brick(plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
 
 
 def measure_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
-    """The brick's volume, area and zero-area triangles (the certifier's kernels)."""
+    """The brick's volume, area and zero-area triangles (the certifier's kernels); after
+    simplifying, also the SDF at the vertices kept (a few of the sharp or marching
+    vertices: measured here rather than at all of them before).  On the main thread
+    of stream.py, where the sharp features' evaluator runs."""
     if not len(piece.faces):
         return piece
     clock = time.perf_counter()
     piece.geometry = worker.certifier.geometry(piece.verts, piece.faces, plan.centre)
     piece.timings["certify"] = piece.timings.get("certify", 0.0) + time.perf_counter() - clock
+    if plan.tolerance:
+        _measure_vertices(worker.hermite.evaluator, piece, piece.verts)
     return piece
 
 
