@@ -154,3 +154,28 @@ def test_the_cli_streams_a_cluster_mesh_into_the_file(client, tmp_path, capsys):
     mesh = trimesh.load(out, force="mesh", process=False)
     assert len(mesh.faces) == here.check.triangles and len(mesh.vertices) == here.check.vertices
     assert mesh.is_watertight and mesh.volume == pytest.approx(here.check.volume, rel=1e-6)
+
+
+def test_a_simplified_cluster_mesh_gets_the_whole_mesh_pass(client, tmp_path):
+    """With --tolerance the client holds the small simplified bricks instead of streaming
+    them, so the last pass over their seams runs as in one process: as few triangles,
+    the same genus and parts, manifold3d's check, and the bound measured afterwards."""
+    import json
+
+    from sdfmesh import cli
+
+    out, report = tmp_path / "m.3mf", tmp_path / "r.json"  # 3MF: not a streamable format
+    # 160 cells: 8 bricks of 128, with seams between them for the last pass.
+    code = cli.main(["mesh", str(EXAMPLES / "menger.toml"), "-o", str(out), "--resolution", "160",
+                     "--set", "sdf.level=2", "--sharp", "--tolerance", "0.25vox",
+                     "--dask", client.scheduler.address, "--report", str(report), "-q"])
+    assert code == 0 and out.exists()
+    there = json.loads(report.read_text())
+    here = sdfmesh.mesh_scene(sdfmesh.load_scene(EXAMPLES / "menger.toml", ["sdf.level=2"]),
+                              resolution=160, sharp=True, tolerance="0.25vox").report
+    assert there["streamed_to"] is None and "manifold3d" in json.dumps(there["checks"])
+    assert there["simplified"]["triangles_after"] < there["simplified"]["triangles_bricks"]
+    for key in ("triangles", "genus", "components"):
+        assert there[key] == here[key], key
+    assert there["volume"] == pytest.approx(here["volume"], rel=1e-9)
+    assert there["simplified"]["hausdorff_to_sdf_voxels"] <= 0.25

@@ -81,7 +81,7 @@ def run(args) -> int:
                             project=args.project, mesher=args.mesher, threads=args.threads,
                             check=args.check, client=client, sharp=args.sharp,
                             tolerance=args.tolerance,
-                            stream_to=out if client is not None else None)
+                            stream_to=_streamed_output(client, out, args))
     finally:
         if client is not None and args.dask.startswith("local:"):
             cluster = client.cluster
@@ -111,6 +111,13 @@ def run(args) -> int:
               f"{r['timings']['total']:.2f} s, peak memory {format_bytes(r['peak_memory_bytes'])}"
               + (f"; report {args.report}" if args.report else ""))
     return 0
+
+
+def _streamed_output(client, out, args):
+    """Where a cluster's mesh streams brick by brick: its file, unless the mesh is
+    simplified; the simplified bricks are small, and held whole they get the last
+    pass over their seams and manifold3d's check, as in one process."""
+    return out if client is not None and args.tolerance is None else None
 
 
 def _number(flag: str, text: str) -> float:
