@@ -265,15 +265,16 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     progress.stage("checking")
     with watch.stage("validate"):
         changed = project or specks_removed or simplified  # the bricks' measures no longer hold
+        back = (None if simplified is None
+                else _meshed_surface_to_mesh(streamed.surface_sample, verts, faces))
         geometry = (worker.certifier.geometry(verts, faces, plan_.centre) if changed
                     else streamed.geometry)
         mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
                                                 check, memory)
         if simplified is not None:
             _check_kept_topology(mesh_check, simplified)
-            simplified.update(_distances_after(root, evaluator, verts, faces,
-                                               streamed.surface_sample, simplified["error_bound"],
-                                               grid.h))
+            simplified.update(_distances_after(root, evaluator, verts, faces, back,
+                                               simplified["error_bound"], grid.h))
         max_value = (float(np.abs(evaluator.points(verts)).max()) if changed and len(verts)
                      else streamed.max_value)
         vertex_error = max_value / root.lipschitz() / grid.h
@@ -375,18 +376,32 @@ def _check_kept_topology(check, simplified):
             check.problems.append(f"simplification changed the {name} from {before} to {after}")
 
 
-def _distances_after(root, evaluator, verts, faces, before, error_bound, voxel) -> dict:
+def _meshed_surface_to_mesh(before, verts, faces):
+    """The meshed surface's distance (its vertices before simplifying) to the simplified
+    mesh, as a future: VTK's locator releases the GIL, so it runs on a thread of its own
+    while the mesh is checked."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .geometry import exact_distance_to_mesh
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-distance")
+    future = pool.submit(exact_distance_to_mesh, before.astype(np.float64), verts, faces)
+    pool.shutdown(wait=False)  # the thread ends with its one task
+    return future
+
+
+def _distances_after(root, evaluator, verts, faces, back, error_bound, voxel) -> dict:
     """Measured after simplifying: the mesh's distance to the SDF's surface (at its
     vertices and dense face samples; exact where exact.py knows the shape, else |f| / L),
-    and the meshed surface's (its vertices before simplifying) to the simplified mesh."""
+    and the meshed surface's to the simplified mesh (`back`, _meshed_surface_to_mesh)."""
     from .exact import exact_distance
-    from .geometry import exact_distance_to_mesh, sample_faces
+    from .geometry import sample_faces
 
     points = np.vstack([verts, sample_faces(verts, faces, 50_000, seed=0)]).astype(np.float64)
     exact = exact_distance(root)
     to_sdf = (np.abs(exact(points)) if exact
               else np.abs(evaluator.points(points)) / root.lipschitz())
-    back = exact_distance_to_mesh(before.astype(np.float64), verts, faces)
+    back = back.result()
     return {"mesh_to_sdf_voxels": float(np.nanmax(to_sdf)) / voxel,
             "meshed_surface_to_mesh_voxels": float(back.max()) / voxel,
             "hausdorff_to_sdf_voxels": max(float(np.nanmax(to_sdf)), float(back.max())) / voxel,
