@@ -40,7 +40,8 @@ def triangle_bytes(triangles: int, manifold3d: bool = True) -> int:
 
 def estimate_peak_bytes(grid: Grid, itemsize: int, triangles: int = 0, manifold3d: bool = True,
                         brick: int = 128) -> int:
-    """Peak memory of streamed meshing: one brick of samples and its scratch, and the mesh."""
+    """Peak memory of streamed meshing: a brick of samples and its scratch (BRICK_COPIES),
+    and the mesh."""
     cells = min(brick, max(grid.shape) - 1)
     return int(BRICK_COPIES * (cells + 1) ** 3 * itemsize + triangle_bytes(triangles, manifold3d)
                + 64 * 2 ** 20)

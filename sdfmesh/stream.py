@@ -1,6 +1,7 @@
 """Streamed meshing: bricks one after another, welded by grid edge as they arrive.
 
-Only one brick of samples exists at a time; the mesh grows in place (or goes
+One brick of samples exists at a time (two with sharp features: the brick being
+sharpened keeps its own while the next is sampled); the mesh grows in place (or goes
 straight to its file).  A vertex on a face between bricks is met twice, and the
 second time its global grid-edge key is found among the seam vertices already
 seen (sorted runs of keys, not a distance search).  The brick certificates are
