@@ -301,22 +301,26 @@ class _FacePoints:
 @cache
 def sheets_per_case() -> np.ndarray:
     """How many separate sheets marching cubes (Flying Edges' table) makes in a cell, for
-    each of the 256 inside/outside patterns of its corners (bit i*4 + j*2 + k)."""
+    each of the 256 inside/outside patterns of its corners (bit i*4 + j*2 + k).
+
+    One Flying Edges call meshes all of them: case c in the cell at z = 3c of a row of
+    cells (a cell's triangles depend on its own corners only; the cells between hold
+    what their corners make and are not counted).  254 calls, one a case, took 0.3 s
+    at the start of every sharp run."""
     from . import meshers
 
-    counts = np.zeros(256, np.int8)
-    corners = np.indices((2, 2, 2)).reshape(3, -1).T
-    for case in range(1, 255):
-        block = np.ones((2, 2, 2), np.float32)
-        inside = [(case >> bit) & 1 for bit in range(8)]
-        for (i, j, k), flag in zip(corners, inside):
-            block[i, j, k] = -1.0 if flag else 1.0
-        verts, faces = meshers.mesh_block(block, "flying-edges")
-        node, axis, _ = meshers.edge_of_vertex(verts)
-        cell = np.zeros((len(faces), 3), int)
-        edges = _boundary_half_edges(node, axis, faces, cell)
-        counts[case] = (len(edges.a) - len(faces)) // 2
-    return counts
+    block = np.ones((2, 2, 3 * 256 - 1), np.float32)
+    for bit, (i, j, k) in enumerate(np.indices((2, 2, 2)).reshape(3, -1).T):
+        inside = (np.arange(256) >> bit) & 1 == 1
+        block[i, j, 3 * np.flatnonzero(inside) + k] = -1.0
+    verts, faces = meshers.mesh_block(block, "flying-edges")
+    node, axis, _ = meshers.edge_of_vertex(verts)
+    cell = _triangle_cells(node, axis, faces)
+    edges = _boundary_half_edges(node, axis, faces, cell)
+    cells = block.shape[2] - 1
+    counts = (np.bincount(cell[edges.triangle, 2], minlength=cells)
+              - np.bincount(cell[:, 2], minlength=cells)) // 2
+    return counts[::3].astype(np.int8)
 
 
 def _case(signs: np.ndarray, cell: np.ndarray) -> np.ndarray:
