@@ -70,8 +70,6 @@ def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
     (VTK's cell locator), for any triangles: a simplified mesh's are large, and a
     shortcut through the nearest vertices would miss the nearest face.  Zero-area
     triangles (VTK's locator can crash on them) are measured here as their edges."""
-    import pyvista as pv
-
     points = np.asarray(points, np.float64)
     verts = np.asarray(verts, np.float64)
     faces = np.asarray(faces)
@@ -80,12 +78,36 @@ def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
         1.0, float(np.abs(verts).max(initial=0.0))) ** 2
     best = np.full(len(points), np.inf)
     if (~flat).any():
-        cloud = pv.PolyData(points).compute_implicit_distance(polydata(verts, faces[~flat]))
-        best = np.abs(np.asarray(cloud["implicit_distance"]))
+        best = _locator_distance(points, verts, faces[~flat])
     for a, b in ((0, 1), (1, 2), (2, 0)):  # the flat ones' edges, few
         for t in faces[flat]:
             best = np.minimum(best, _segment_distance(points, verts[t[a]], verts[t[b]]))
     return best
+
+
+def _locator_distance(points, verts, faces) -> np.ndarray:
+    """|distance| from points to triangles by VTK's vtkImplicitPolyDataDistance (its cell
+    locator), called directly: importing pyvista for it cost 0.3 s at the end of a run."""
+    from vtkmodules.util import numpy_support as ns
+    from vtkmodules.vtkCommonCore import vtkDoubleArray, vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+
+    corners = vtkPoints()
+    corners.SetData(ns.numpy_to_vtk(np.ascontiguousarray(verts, np.float64), deep=True))
+    cells = vtkCellArray()
+    ids = np.ascontiguousarray(faces, np.int64).ravel()
+    offsets = np.arange(0, len(ids) + 1, 3, dtype=np.int64)
+    cells.SetData(ns.numpy_to_vtkIdTypeArray(offsets, deep=True),
+                  ns.numpy_to_vtkIdTypeArray(ids, deep=True))
+    surface = vtkPolyData()
+    surface.SetPoints(corners)
+    surface.SetPolys(cells)
+    distance = vtkImplicitPolyDataDistance()
+    distance.SetInput(surface)
+    out = vtkDoubleArray()
+    distance.FunctionValue(ns.numpy_to_vtk(np.ascontiguousarray(points), deep=True), out)
+    return np.abs(ns.vtk_to_numpy(out))
 
 
 def _segment_distance(p, a, b):
