@@ -215,6 +215,8 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as sampler, \
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-simplify") as simplifier:
         ahead = sampler.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
+        if plan.tolerance:  # its imports while the first brick is sampled, not after
+            simplifier.submit(_import_simplifier)
         for n in range(total):
             piece = ahead.result()
             if n + 1 < total:
@@ -228,6 +230,13 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
         while simplifying:
             weld_oldest()
     return assembler.finish()
+
+
+def _import_simplifier():
+    import manifold3d  # noqa: F401  (simplify.py's triangulator)
+    import scipy.sparse.csgraph  # noqa: F401
+
+    from . import simplify  # noqa: F401
 
 
 def _simplified(plan: BrickPlan, piece: BrickMesh | None) -> BrickMesh | None:
