@@ -21,6 +21,12 @@
 // * A sphere that ends inside the solid (a concave corner, a push from another
 //   sphere) is projected out along the normal; the potential energy this adds is
 //   taken from its kinetic energy.
+// * Far from a displaced surface (scenes with scene_far, codegen.generate_far: the
+//   scene without its noise, minus the noise's amplitude) g = scene_far - radius is a
+//   lower bound of the clearance with its own, smaller Lipschitz bound L_far.  A
+//   sphere with g >= tolerance touches nothing and may move g / L_far, and where that
+//   is at least `near` (what c / L could give at most there) scene_sdf is not
+//   evaluated for it.  No sphere's answer depends on the others in its packet.
 
 #define HALF_RADIUS_STEP ((real)0.5)
 #define PROJECTION_ITERATIONS 4
@@ -99,9 +105,19 @@ inline vreal reachable_time(vreal speed, real g_len, vreal reach, vreal t_left) 
     return where(root > (real)0, fmin(h, t_left), t_left);
 }
 
+// The clearance's lower bound from scene_far (see above), or -INFINITY without one.
+inline vreal far_clearance(vvec p, vreal r, __global const real *F) {
+#ifdef SCENE_HAS_FAR
+    return scene_far(p.x, p.y, p.z, F) - r;
+#else
+    return (vreal)(-INFINITY);
+#endif
+}
+
 __kernel void advance_spheres(__global real *px, __global real *py, __global real *pz,
                               __global real *vx, __global real *vy, __global real *vz,
                               __global const real *radius, __global const real *P,
+                              __global const real *F, const real inv_l_far, const real near,
                               const real gx, const real gy, const real gz, const real dt,
                               const real restitution, const real resting_speed,
                               const real friction,
@@ -121,8 +137,11 @@ __kernel void advance_spheres(__global real *px, __global real *py, __global rea
     for (int k = 0; k < max_substeps; k++) {
         vmask active = t_left > (real)0;
         if (!any(active)) break;
-        vreal c = scene_sdf(p.x, p.y, p.z, P) - r;
-        vmask contact = active && c < tolerance;
+        vreal far = far_clearance(p, r, F) * inv_l_far;  // a free move, -inf without scene_far
+        vmask exact = active && (far < near || far < tolerance * inv_l_far);
+        vreal c = (vreal)INFINITY;  // never read where `exact` is false
+        if (any(exact)) c = scene_sdf(p.x, p.y, p.z, P) - r;
+        vmask contact = exact && c < tolerance;
         vvec n = up;
         vreal bounce = (vreal)0;
         if (any(contact)) {
@@ -137,7 +156,7 @@ __kernel void advance_spheres(__global real *px, __global real *py, __global rea
             v = vadd(v, vscaled(n, bounce));
         }
         vreal reach = where(contact, fmax(c * inv_lipschitz, HALF_RADIUS_STEP * r),
-                            c * inv_lipschitz);
+                            where(exact, fmax(c * inv_lipschitz, far), far));
         vreal h = reachable_time(vlength3(v.x, v.y, v.z), g_len, reach, t_left);
         h = where(active, h, (vreal)0);
         v = vselect(active, contact_velocity(v, n, g, h, contact, bounce, friction), v);
@@ -145,8 +164,9 @@ __kernel void advance_spheres(__global real *px, __global real *py, __global rea
         t_left = where(h >= t_left, (vreal)0, t_left - h);
     }
 
-    // Never end a step inside the solid.
+    // Never end a step inside the solid (none is where the far clearance is >= 0).
     for (int k = 0; k < PROJECTION_ITERATIONS; k++) {
+        if (!any(far_clearance(p, r, F) < (real)0)) break;
         vreal c = scene_sdf(p.x, p.y, p.z, P) - r;
         vmask inside = c < (real)0;
         if (!any(inside)) break;
@@ -164,14 +184,20 @@ __kernel void advance_spheres(__global real *px, __global real *py, __global rea
 // ball-ball collisions use it so that spheres in a pile are not pushed into the floor.
 __kernel void scene_contacts(__global const real *px, __global const real *py,
                              __global const real *pz, __global const real *radius,
-                             __global const real *P, const real tolerance, const real normal_eps,
+                             __global const real *P, __global const real *F,
+                             const real tolerance, const real normal_eps,
                              __global real *nx, __global real *ny, __global real *nz) {
     size_t i = get_global_id(0);
     vvec p = {vload_real(i, px), vload_real(i, py), vload_real(i, pz)};
-    vreal c = scene_sdf(p.x, p.y, p.z, P) - vload_real(i, radius);
-    vmask touching = c < tolerance;
+    vreal r = vload_real(i, radius);
     vvec zero = {(vreal)0, (vreal)0, (vreal)0};
     vvec n = zero;
+    if (!any(far_clearance(p, r, F) < tolerance)) {  // none touches
+        vstore_real(n.x, i, nx); vstore_real(n.y, i, ny); vstore_real(n.z, i, nz);
+        return;
+    }
+    vreal c = scene_sdf(p.x, p.y, p.z, P) - r;
+    vmask touching = c < tolerance;
     if (any(touching)) n = vselect(touching, sdf_normal(p, normal_eps, zero, P), zero);
     vstore_real(n.x, i, nx); vstore_real(n.y, i, ny); vstore_real(n.z, i, nz);
 }

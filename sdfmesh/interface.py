@@ -171,6 +171,7 @@ ADVANCE_SPHERES = KernelInterface.declare("simulate.cl", "advance_spheres", """
     __global real *px, __global real *py, __global real *pz,
     __global real *vx, __global real *vy, __global real *vz,
     __global const real *radius, __global const real *P,
+    __global const real *F, const real inv_l_far, const real near,
     const real gx, const real gy, const real gz, const real dt,
     const real restitution, const real resting_speed, const real friction,
     const real tolerance, const real inv_lipschitz, const real normal_eps,
@@ -178,7 +179,7 @@ ADVANCE_SPHERES = KernelInterface.declare("simulate.cl", "advance_spheres", """
 
 SCENE_CONTACTS = KernelInterface.declare("simulate.cl", "scene_contacts", """
     __global const real *px, __global const real *py, __global const real *pz,
-    __global const real *radius, __global const real *P,
+    __global const real *radius, __global const real *P, __global const real *F,
     const real tolerance, const real normal_eps,
     __global real *nx, __global real *ny, __global real *nz""")
 

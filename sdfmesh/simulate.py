@@ -50,6 +50,7 @@ import numpy as np
 from . import checks
 from .balls import STANDARD_GRAVITY, Balls, SimulationSettings, energy, momentum
 from .collide import collide_balls, resting_speed, touching_pairs
+from .codegen import generate_far
 from .compiled import CompiledScene
 from .errors import UsageError
 from .interface import ADVANCE_SPHERES, LANES, SCENE_CONTACTS
@@ -95,11 +96,27 @@ class Simulator:
                  precision: str = "float", runtime: Runtime | None = None):
         self.root = as_scene(scene).root
         self.settings = settings or SimulationSettings()
-        self.compiled = CompiledScene(self.root, [read_kernel("simulate.cl")], precision, runtime)
+        # A displaced scene's stand-in without its noise, for spheres far from its surface.
+        self.far = generate_far(self.root)
+        sources = [self.far.source] if self.far is not None else []
+        self.compiled = CompiledScene(self.root, [*sources, read_kernel("simulate.cl")], precision,
+                                      runtime)
         self.runtime = self.compiled.runtime
         self.dtype = self.compiled.real
         self.lipschitz = self.compiled.lipschitz
+        far_params = self.far.params if self.far is not None else np.zeros(1)
+        self.far_params = self.compiled.input(far_params.astype(self.dtype))
         self.cut_short = 0  # sphere-steps that ran out of sub-steps, since creation
+
+    def far_stepping(self) -> dict:
+        """F, inv_l_far and near for kernels/simulate.cl: scene_far's free move g / L_far
+        is taken alone where it is at least 2 e / L (what c / L can add at most there,
+        e the noise's amplitude), as the tracer does (render.py).  Without scene_far the
+        kernel's far clearance is -inf, and 1 keeps it so."""
+        if self.far is None:
+            return {"F": self.far_params, "inv_l_far": 1.0, "near": 0.0}
+        return {"F": self.far_params, "inv_l_far": 1.0 / self.far.lipschitz,
+                "near": 2 * self.far.slack / self.lipschitz}
 
     def step(self, balls: Balls, dt: float | None = None) -> Balls:
         """A new state one time step dt later (settings.dt by default)."""
@@ -169,7 +186,7 @@ class _Packed:
         """(N, 3) unit normals of the surfaces the spheres touch now, 0 where none."""
         s = self.sim.settings
         self._enqueue(self.sim.compiled.bind(SCENE_CONTACTS, **self._rows(SCENE_CONTACTS),
-                                             tolerance=s.tolerance,
+                                             F=self.sim.far_params, tolerance=s.tolerance,
                                              normal_eps=_normal_eps(s.tolerance)))
         return self._fetch(CONTACT).T.astype(np.float64)
 
@@ -177,7 +194,8 @@ class _Packed:
         s, sim = self.sim.settings, self.sim
         gx, gy, gz = s.gravity
         self._enqueue(sim.compiled.bind(
-            ADVANCE_SPHERES, **self._rows(ADVANCE_SPHERES), gx=gx, gy=gy, gz=gz, dt=dt,
+            ADVANCE_SPHERES, **self._rows(ADVANCE_SPHERES), **sim.far_stepping(),
+            gx=gx, gy=gy, gz=gz, dt=dt,
             restitution=s.restitution, resting_speed=resting_speed(s.gravity, dt),
             friction=s.friction, tolerance=s.tolerance, inv_lipschitz=1 / sim.lipschitz,
             normal_eps=_normal_eps(s.tolerance), max_substeps=s.max_substeps))

@@ -200,7 +200,8 @@ def test_a_kernel_is_bound_by_name_and_refuses_a_missing_or_unknown_argument():
     values = SAMPLE_POINTS.values(np.float64, out="o", P="p", px="x", py="y", pz="z")
     assert values == ["o", "p", "x", "y", "z"]  # declared order, whatever the keyword order
     ints = ADVANCE_SPHERES.values(np.float32, **{a.name: 1.5 for a in ADVANCE_SPHERES.args})
-    assert [type(v) for v in ints[8:10]] == [np.float32, np.float32]
+    reals = [ints[ADVANCE_SPHERES.names.index(n)] for n in ("inv_l_far", "gx", "dt")]
+    assert [type(v) for v in reals] == [np.float32] * 3
     assert type(ints[ADVANCE_SPHERES.names.index("max_substeps")]) is np.int32
     with pytest.raises(TypeError, match=r"missing \['pz'\]"):
         SAMPLE_POINTS.values(np.float32, out=1, P=2, px=3, py=4)

@@ -111,12 +111,39 @@ def test_a_very_fast_ball_does_not_pass_through_a_thin_wall_sideways():
     assert after.velocity[0, 0] == pytest.approx(-5000, rel=1e-4)
 
 
+def test_a_very_fast_ball_does_not_pass_through_a_thin_displaced_wall():
+    """A displaced scene moves far spheres by its stand-in without the noise (scene_far:
+    the box, less the noise's amplitude): a step too long there would jump the wall."""
+    wall = sdfmesh.box([0.02, 10, 10]).displace(amplitude=0.004, frequency=3.0, octaves=3)
+    settings = SimulationSettings(restitution=1.0, friction=0.0, gravity=(0, 0, 0), dt=1 / 30,
+                                  ball_collisions=False)
+    sim = Simulator(wall, settings)
+    assert sim.far is not None
+    after = sim.step(one_ball([-1.0, 0, 0], [5000, 0, 0]), settings.dt)
+    assert after.position[0, 0] < 0
+    assert wall.reference(after.position)[0] >= R - settings.tolerance
+    assert after.velocity[0, 0] == pytest.approx(-5000, rel=1e-3)
+
+
 def menger_with_floor():
     return sdfmesh.menger(level=2) | sdfmesh.plane(offset=-1.0)
 
 
-def tumbling_balls(count, seed, radius=0.05):
-    balls = drop(sdfmesh.menger(level=2), count, seed=seed, radius=radius)
+def rock_with_floor():
+    """The example rock: a displaced sphere, so the kernel moves spheres far from it by
+    its stand-in without the noise (scene_far) and evaluates the noise only near it."""
+    from pathlib import Path
+
+    rock = sdfmesh.load_scene(Path(__file__).resolve().parent.parent / "examples" / "rock.toml")
+    return rock.root | sdfmesh.plane(offset=-1.3)
+
+
+SCENES = {"menger": (menger_with_floor, lambda: sdfmesh.menger(level=2)),
+          "rock": (rock_with_floor, lambda: rock_with_floor().children[0])}
+
+
+def tumbling_balls(count, seed, radius=0.05, above=None):
+    balls = drop(above or sdfmesh.menger(level=2), count, seed=seed, radius=radius)
     balls.velocity[:] = np.random.default_rng(seed).normal(0, 2.0, balls.velocity.shape)
     return balls
 
@@ -128,10 +155,11 @@ def float32_energy_noise(balls: Balls, gravity) -> float:
     return 4 * 2.0 ** -23 * float(balls.mass.sum()) * (np.linalg.norm(gravity) * scale + speed ** 2)
 
 
-def test_energy_never_grows_against_the_scene():
-    scene = menger_with_floor()
+@pytest.mark.parametrize("name", SCENES)
+def test_energy_never_grows_against_the_scene(name):
+    scene, solid = (make() for make in SCENES[name])
     settings = SimulationSettings(restitution=0.9, friction=0.4, ball_collisions=False)
-    balls = tumbling_balls(300, seed=5)
+    balls = tumbling_balls(300, seed=5, above=solid)
     sim = Simulator(scene, settings)
     before = energy(balls, settings.gravity)
     for _ in range(300):
@@ -141,17 +169,22 @@ def test_energy_never_grows_against_the_scene():
         before = now
 
 
-def test_no_sphere_is_inside_the_solid_after_any_step():
-    scene = menger_with_floor()
+@pytest.mark.parametrize("name", SCENES)
+def test_no_sphere_is_inside_the_solid_after_any_step(name):
+    scene, solid = (make() for make in SCENES[name])
     settings = SimulationSettings(restitution=0.6, friction=0.5, ball_collisions=True)
-    balls = tumbling_balls(300, seed=11)
+    balls = tumbling_balls(300, seed=11, above=solid)
     sim = Simulator(scene, settings)
+    touched_solid = np.zeros(balls.count, bool)
     for _ in range(240):
         sim.advance(balls, 1)
         clearance = scene.reference(balls.position) - balls.radius
         assert clearance.min() > -1e-4, f"{np.count_nonzero(clearance < -1e-4)} spheres inside"
-    # The test means something only if spheres did reach the sponge and the floor.
-    assert np.count_nonzero(clearance < settings.tolerance) > 100
+        touched_solid |= solid.reference(balls.position) < 2 * balls.radius  # within a radius
+    # The test means something only if spheres did reach the solid (the sponge, or the
+    # rock that a sphere reaches through its noise-free stand-in's steps) and the floor.
+    assert np.count_nonzero(touched_solid) > 100
+    assert np.count_nonzero(clearance < settings.tolerance) > 5
 
 
 def test_ball_collisions_separate_two_overlapping_balls_and_keep_the_centre_of_mass():
