@@ -95,7 +95,10 @@ inline vvec contact_velocity(vvec v, vvec n, vvec g, vreal h, vmask contact, vre
     vreal slowed = fmax((real)1 - friction * (bounce + support) /
                         where(wt_len > (real)0, wt_len, (vreal)1), (real)0);
     vreal keep = where(contact && wt_len > (real)0, slowed, (vreal)1);
-    return vadd(vscaled(n, wn), vscaled(wt, keep));
+    // Lanes not in contact keep w to the bit: split and joined again along n (which is
+    // whatever normal the packet's contact lanes needed) it would move by rounding, and
+    // a sphere's steps would depend on the spheres packed with it.
+    return vselect(contact, vadd(vscaled(n, wn), vscaled(wt, keep)), w);
 }
 
 // The longest h with (|v| + |g| h) h <= reach: the sphere then moves at most reach.

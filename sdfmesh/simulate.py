@@ -140,14 +140,30 @@ class Simulator:
         self.cut_short += packed.cut_short
 
 
+def spatial_order(position: np.ndarray, bits: int = 10) -> np.ndarray:
+    """An order of the spheres along a Z-order (Morton) curve through their bounding box,
+    so that the 16 spheres of a kernel packet are neighbours: they meet the surface, need
+    normals and (with scene_far) skip the noise together.  Measured, 10,000 spheres: the
+    rock 1.3-1.4x faster than in the spheres' own (random) order, the sponge the same."""
+    lo, hi = position.min(axis=0), position.max(axis=0)
+    cells = ((position - lo) / np.maximum(hi - lo, 1e-30) * (2 ** bits - 1)).astype(np.uint64)
+    code = np.zeros(len(position), np.uint64)
+    for bit in range(bits):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
 class _Packed:
     """Spheres as device rows (ROWS) padded to a multiple of LANES: position, velocity,
-    radius, time left and contact normal.  Padding lanes copy the last sphere, so they
-    finish with it."""
+    radius, time left and contact normal, in spatial_order (each sphere's result does not
+    depend on the others in its packet, only the speed does).  Padding lanes copy the last
+    sphere, so they finish with it."""
 
     def __init__(self, sim: Simulator, balls: Balls):
         self.sim = sim
         self.n = balls.count
+        self.order = spatial_order(balls.position) if self.n else np.zeros(0, np.int64)
         self.padded = -(-self.n // LANES) * LANES
         check_fits(state_bytes(self.n), f"stepping {self.n:,} spheres")
         self.rows = {name: np.zeros(self.padded, dtype=sim.dtype) for name in ROWS}
@@ -162,16 +178,18 @@ class _Packed:
             columns["radius"] = balls.radius
         for name, values in columns.items():
             row = self.rows[name]
-            row[:self.n] = values
-            row[self.n:] = values[-1]
+            row[:self.n] = values[self.order]
+            row[self.n:] = row[self.n - 1]
             cl.enqueue_copy(q, self.buffers[name], row)
 
     def _fetch(self, names) -> np.ndarray:
-        """The rows `names` from the device, (len(names), N)."""
+        """The rows `names` from the device, (len(names), N), in the spheres' own order."""
         cl, q = self.sim.runtime.cl, self.sim.runtime.queue
         for name in names:
             cl.enqueue_copy(q, self.rows[name], self.buffers[name])
-        return np.stack([self.rows[name][:self.n] for name in names])
+        out = np.empty((len(names), self.n), self.sim.dtype)
+        out[:, self.order] = np.stack([self.rows[name][:self.n] for name in names])
+        return out
 
     def download(self, balls: Balls):
         balls.position[:] = self._fetch(POSITION).T

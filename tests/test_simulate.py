@@ -358,3 +358,26 @@ def test_the_frames_are_counted_before_they_are_listed(seconds, dt, every):
     assert frame_count(seconds, dt, every) == len(marks)
     assert marks[0] == 0 and marks[-1] == max(1, round(seconds / dt))
     assert np.all(np.diff(marks) <= every) and np.all(np.diff(marks) > 0)
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_packing_spheres_by_place_changes_no_sphere(name, monkeypatch):
+    """The kernel's packets of 16 hold neighbouring spheres (simulate.spatial_order), for
+    speed only: each sphere's steps must not depend on which others share its packet, so
+    the spheres' own order gives the same bits."""
+    from sdfmesh import simulate as simulation
+
+    scene, solid = (make() for make in SCENES[name])
+    settings = SimulationSettings(restitution=0.6, friction=0.5, ball_collisions=True)
+    start = tumbling_balls(200, seed=3, above=solid)
+    packed = simulation.spatial_order
+    assert not np.array_equal(packed(start.position), np.arange(start.count))
+    runs = []
+    for order in (packed, lambda p: np.arange(len(p))):
+        monkeypatch.setattr(simulation, "spatial_order", order)
+        balls = start.copy()
+        Simulator(scene, settings).advance(balls, 90)
+        runs.append(balls)
+    np.testing.assert_array_equal(runs[0].position, runs[1].position)
+    np.testing.assert_array_equal(runs[0].velocity, runs[1].velocity)
+    assert np.abs(runs[0].position - start.position).max() > 0.1  # they did move
