@@ -1,7 +1,10 @@
-"""Sphere-steps per second on examples/menger.toml, with and without ball-ball collisions.
+"""Sphere-steps per second on examples/menger.toml, with and without ball-ball collisions,
+with the spheres packed into the kernel's packets by place (simulate.spatial_order, what
+sdfmesh does) and in their own order, runs interleaved from the same settled state.
 
     python benchmarks/bench_simulate.py            # 1k, 10k, 100k spheres
     python benchmarks/bench_simulate.py --counts 1000 5000 --runs 5
+    python benchmarks/bench_simulate.py --scene examples/rock.toml --counts 10000
 
 The spheres start at random points outside the solid in the sponge's bounds (grown by 20%),
 sized so that they fill 5% of that box whatever their number, and run for --settle steps
@@ -21,6 +24,7 @@ import sdfmesh
 from sdfmesh.runtime import default_runtime
 import numpy as np
 
+from sdfmesh import simulate
 from sdfmesh.simulate import Balls, SimulationSettings, Simulator
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,29 +41,43 @@ def scatter(root, count: int, seed: int = 1, fill: float = 0.05) -> Balls:
     return Balls.at_rest(points[:count], radius)
 
 
-def measure(scene, count: int, collisions: bool, steps: int, runs: int, settle: int) -> dict:
+# How spheres are packed 16 to a kernel packet (simulate._Packed asks spatial_order).
+PACKINGS = {"by place": simulate.spatial_order, "own order": lambda p: np.arange(len(p))}
+
+
+def measure(scene, count: int, collisions: bool, steps: int, runs: int, settle: int) -> list[dict]:
     settings = SimulationSettings(ball_collisions=collisions)
     sim = Simulator(scene, settings)
     balls = scatter(scene.root, count)
     sim.advance(balls, settle)
-    seconds = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        sim.advance(balls, steps)
-        seconds.append(time.perf_counter() - start)
-    median = statistics.median(seconds)
-    return {"count": count, "radius": float(balls.radius[0]), "collisions": collisions, "rate": count * steps / median,
-            "ms_per_step": 1000 * median / steps}
+    seconds = {name: [] for name in PACKINGS}
+    try:
+        for _ in range(runs):
+            for name, order in PACKINGS.items():  # interleaved, each from the settled state
+                simulate.spatial_order = order
+                moved = balls.copy()
+                start = time.perf_counter()
+                sim.advance(moved, steps)
+                seconds[name].append(time.perf_counter() - start)
+    finally:
+        simulate.spatial_order = PACKINGS["by place"]
+    rows = []
+    for name, times in seconds.items():
+        median = statistics.median(times)
+        rows.append({"count": count, "radius": float(balls.radius[0]), "collisions": collisions,
+                     "packing": name, "rate": count * steps / median,
+                     "ms_per_step": 1000 * median / steps})
+    return rows
 
 
 def table(rows, device: str, scene_name: str, steps: int, runs: int) -> str:
     lines = [f"Sphere-steps per second, {scene_name}, on {device}; median of {runs} runs of "
              f"{steps} steps (dt 1/240 s), spheres filling 5% of the bounds, after settling.", "",
-             "| spheres | radius | ball-ball collisions | sphere-steps/s | ms per step |",
-             "|--------:|-------:|:--------------------:|---------------:|------------:|"]
+             "| spheres | radius | ball-ball collisions | packets | sphere-steps/s | ms per step |",
+             "|--------:|-------:|:--------------------:|:--------|---------------:|------------:|"]
     for r in rows:
         lines.append(f"| {r['count']:,} | {r['radius']:.3g} | {'on' if r['collisions'] else 'off'} | "
-                     f"{r['rate']:,.0f} | {r['ms_per_step']:.2f} |")
+                     f"{r['packing']} | {r['rate']:,.0f} | {r['ms_per_step']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -73,8 +91,8 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "simulate.md"))
     args = p.parse_args(argv)
     scene = sdfmesh.load_scene(args.scene)
-    rows = [measure(scene, n, c, args.steps, args.runs, args.settle)
-            for n in args.counts for c in (False, True)]
+    rows = [row for n in args.counts for c in (False, True)
+            for row in measure(scene, n, c, args.steps, args.runs, args.settle)]
     text = table(rows, default_runtime().info.label, Path(args.scene).name, args.steps, args.runs)
     print(text, end="")
     Path(args.out).write_text(text)

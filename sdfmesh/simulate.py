@@ -140,18 +140,25 @@ class Simulator:
         self.cut_short += packed.cut_short
 
 
-def spatial_order(position: np.ndarray, bits: int = 10) -> np.ndarray:
-    """An order of the spheres along a Z-order (Morton) curve through their bounding box,
-    so that the 16 spheres of a kernel packet are neighbours: they meet the surface, need
-    normals and (with scene_far) skip the noise together.  Measured, 10,000 spheres: the
-    rock 1.3-1.4x faster than in the spheres' own (random) order, the sponge the same."""
+def spatial_order(position: np.ndarray) -> np.ndarray:
+    """An order of the spheres along a Z-order (Morton) curve through their bounding box
+    (10 bits an axis), so that the 16 spheres of a kernel packet are neighbours: they meet
+    the surface, need normals and (with scene_far) skip the noise together.  Measured
+    (bench_simulate.py, 10,000 spheres): the sponge 1.2x and the rock 1.45x faster than in
+    the spheres' own (random) order."""
     lo, hi = position.min(axis=0), position.max(axis=0)
-    cells = ((position - lo) / np.maximum(hi - lo, 1e-30) * (2 ** bits - 1)).astype(np.uint64)
-    code = np.zeros(len(position), np.uint64)
-    for bit in range(bits):
-        for axis in range(3):
-            code |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    cells = ((position - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.uint32)
+    code = _spread_bits(cells[:, 0]) | (_spread_bits(cells[:, 1]) << 1) | (
+        _spread_bits(cells[:, 2]) << 2)
     return np.argsort(code, kind="stable")
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """10-bit integers with two zero bits after each bit (bit i moves to bit 3 i)."""
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    return (v | (v << 2)) & 0x09249249
 
 
 class _Packed:
