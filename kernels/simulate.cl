@@ -195,12 +195,9 @@ __kernel void scene_contacts(__global const real *px, __global const real *py,
     vreal r = vload_real(i, radius);
     vvec zero = {(vreal)0, (vreal)0, (vreal)0};
     vvec n = zero;
-    if (!any(far_clearance(p, r, F) < tolerance)) {  // none touches
-        vstore_real(n.x, i, nx); vstore_real(n.y, i, ny); vstore_real(n.z, i, nz);
-        return;
+    if (any(far_clearance(p, r, F) < tolerance)) {  // else none can touch
+        vmask touching = scene_sdf(p.x, p.y, p.z, P) - r < tolerance;
+        if (any(touching)) n = vselect(touching, sdf_normal(p, normal_eps, zero, P), zero);
     }
-    vreal c = scene_sdf(p.x, p.y, p.z, P) - r;
-    vmask touching = c < tolerance;
-    if (any(touching)) n = vselect(touching, sdf_normal(p, normal_eps, zero, P), zero);
     vstore_real(n.x, i, nx); vstore_real(n.y, i, ny); vstore_real(n.z, i, nz);
 }

@@ -313,6 +313,12 @@ class GeneratedFar:
     slack: float  # e: |scene_sdf - (scene_far + e)| <= e
     tree: Node    # c, for the float64 reference
 
+    def stepping(self, lipschitz: float) -> tuple[float, float]:
+        """(1 / L_far, near) for a stepper whose scene has Lipschitz bound `lipschitz`:
+        scene_far's free move g / L_far is taken alone where it is at least near = 2 e / L,
+        what f / L could give at most where scene_far is 0 (there f <= 2 e)."""
+        return 1.0 / self.lipschitz, 2 * self.slack / lipschitz
+
 
 def generate_far(root: Node) -> GeneratedFar | None:
     """The stand-in for stepping far from a displaced surface; None where the scene has

@@ -607,12 +607,10 @@ class Renderer:
         return ball[0], ball[1] + pad
 
     def _stepping_settings(self) -> list[float]:
-        """S_RELAX, S_INV_L_FAR, S_NEAR (kernels/render.cl).  scene_far steps alone while
-        its free radius is at least 2 e / L: what f / L could give at most where scene_far
-        is 0 (there f <= 2 e, e being the displacements' amplitude)."""
+        """S_RELAX, S_INV_L_FAR, S_NEAR (kernels/render.cl; GeneratedFar.stepping)."""
         if self.far is None:
             return [self.relax, 0.0, math.inf]
-        return [self.relax, 1.0 / self.far.lipschitz, 2 * self.far.slack / self.lipschitz]
+        return [self.relax, *self.far.stepping(self.lipschitz)]
 
 
 def auto_max_steps(lipschitz: float) -> int:

@@ -109,14 +109,13 @@ class Simulator:
         self.cut_short = 0  # sphere-steps that ran out of sub-steps, since creation
 
     def far_stepping(self) -> dict:
-        """F, inv_l_far and near for kernels/simulate.cl: scene_far's free move g / L_far
-        is taken alone where it is at least 2 e / L (what c / L can add at most there,
-        e the noise's amplitude), as the tracer does (render.py).  Without scene_far the
-        kernel's far clearance is -inf, and 1 keeps it so."""
+        """F, inv_l_far and near for kernels/simulate.cl, as the tracer's
+        (GeneratedFar.stepping).  Without scene_far the kernel's far clearance is -inf,
+        and inv_l_far = 1 keeps it so."""
         if self.far is None:
             return {"F": self.far_params, "inv_l_far": 1.0, "near": 0.0}
-        return {"F": self.far_params, "inv_l_far": 1.0 / self.far.lipschitz,
-                "near": 2 * self.far.slack / self.lipschitz}
+        inv_l_far, near = self.far.stepping(self.lipschitz)
+        return {"F": self.far_params, "inv_l_far": inv_l_far, "near": near}
 
     def step(self, balls: Balls, dt: float | None = None) -> Balls:
         """A new state one time step dt later (settings.dt by default)."""
@@ -170,7 +169,7 @@ class _Packed:
     def __init__(self, sim: Simulator, balls: Balls):
         self.sim = sim
         self.n = balls.count
-        self.order = spatial_order(balls.position) if self.n else np.zeros(0, np.int64)
+        self.order = spatial_order(balls.position)  # Balls holds at least one sphere
         self.padded = -(-self.n // LANES) * LANES
         check_fits(state_bytes(self.n), f"stepping {self.n:,} spheres")
         self.rows = {name: np.zeros(self.padded, dtype=sim.dtype) for name in ROWS}

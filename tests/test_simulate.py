@@ -138,8 +138,10 @@ def rock_with_floor():
     return rock.root | sdfmesh.plane(offset=-1.3)
 
 
-SCENES = {"menger": (menger_with_floor, lambda: sdfmesh.menger(level=2)),
-          "rock": (rock_with_floor, lambda: rock_with_floor().children[0])}
+# name: (the scene, the solid dropped on, how many spheres at least end resting: most roll
+# off the round rock onto the floor, where they bounce on).
+SCENES = {"menger": (menger_with_floor, lambda: sdfmesh.menger(level=2), 100),
+          "rock": (rock_with_floor, lambda: rock_with_floor().children[0], 5)}
 
 
 def tumbling_balls(count, seed, radius=0.05, above=None):
@@ -157,7 +159,7 @@ def float32_energy_noise(balls: Balls, gravity) -> float:
 
 @pytest.mark.parametrize("name", SCENES)
 def test_energy_never_grows_against_the_scene(name):
-    scene, solid = (make() for make in SCENES[name])
+    scene, solid = (make() for make in SCENES[name][:2])
     settings = SimulationSettings(restitution=0.9, friction=0.4, ball_collisions=False)
     balls = tumbling_balls(300, seed=5, above=solid)
     sim = Simulator(scene, settings)
@@ -171,7 +173,7 @@ def test_energy_never_grows_against_the_scene(name):
 
 @pytest.mark.parametrize("name", SCENES)
 def test_no_sphere_is_inside_the_solid_after_any_step(name):
-    scene, solid = (make() for make in SCENES[name])
+    scene, solid = (make() for make in SCENES[name][:2])
     settings = SimulationSettings(restitution=0.6, friction=0.5, ball_collisions=True)
     balls = tumbling_balls(300, seed=11, above=solid)
     sim = Simulator(scene, settings)
@@ -184,7 +186,7 @@ def test_no_sphere_is_inside_the_solid_after_any_step(name):
     # The test means something only if spheres did reach the solid (the sponge, or the
     # rock that a sphere reaches through its noise-free stand-in's steps) and the floor.
     assert np.count_nonzero(touched_solid) > 100
-    assert np.count_nonzero(clearance < settings.tolerance) > 5
+    assert np.count_nonzero(clearance < settings.tolerance) > SCENES[name][2]
 
 
 def test_ball_collisions_separate_two_overlapping_balls_and_keep_the_centre_of_mass():
@@ -367,7 +369,7 @@ def test_packing_spheres_by_place_changes_no_sphere(name, monkeypatch):
     the spheres' own order gives the same bits."""
     from sdfmesh import simulate as simulation
 
-    scene, solid = (make() for make in SCENES[name])
+    scene, solid = (make() for make in SCENES[name][:2])
     settings = SimulationSettings(restitution=0.6, friction=0.5, ball_collisions=True)
     start = tumbling_balls(200, seed=3, above=solid)
     packed = simulation.spatial_order
