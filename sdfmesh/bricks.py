@@ -344,12 +344,13 @@ def certify_only(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bric
     return piece
 
 
-def simplify_brick(plan: BrickPlan, piece: BrickMesh) -> BrickMesh:
+def simplify_brick(plan: BrickPlan, piece: BrickMesh, simplify=None) -> BrickMesh:
     """With a tolerance, the certified brick simplified (NumPy only: no OpenCL queue,
-    so it may run on a thread of its own beside the next bricks' kernels)."""
+    so it may run beside the next bricks' kernels).  simplify: simplify.simplify or
+    what stands for it (simplify_worker.SimplifierProcess.simplify)."""
     if plan.tolerance > 0 and len(piece.faces):
         clock = time.perf_counter()
-        _simplify(piece, plan.tolerance)
+        _simplify(piece, plan.tolerance, simplify)
         piece.timings["simplify"] = time.perf_counter() - clock
     return piece
 
@@ -369,11 +370,12 @@ def measure_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
     return piece
 
 
-def _simplify(piece: BrickMesh, tolerance: float):
+def _simplify(piece: BrickMesh, tolerance: float, simplify=None):
     """The brick simplified with its seam locked, so that it still welds to its
     neighbours vertex for vertex; its certificate follows (the simplifier keeps the
     topology: the same parts, and V - F/2 is recounted)."""
-    from .simplify import simplify
+    if simplify is None:
+        from .simplify import simplify
 
     pick = np.random.default_rng(piece.index).choice(len(piece.verts), SURFACE_SAMPLE)
     piece.surface_sample = piece.verts[pick]
@@ -396,7 +398,11 @@ def _simplify(piece: BrickMesh, tolerance: float):
 def _scene_units(grid, start, local) -> np.ndarray:
     """float32 positions from brick voxel coordinates; the sum is exact in float64, so two
     bricks give a shared vertex the same position."""
-    return (grid.origin + grid.h * (local.astype(np.float64) + start)).astype(np.float32)
+    x = local.astype(np.float64)  # in place from here: grid.origin + grid.h * (local + start)
+    x += start
+    x *= grid.h
+    x += grid.origin
+    return x.astype(np.float32)
 
 
 def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, faces, keys):
@@ -405,10 +411,11 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
         raise ValueError("sharp features need Flying Edges' vertices, one per grid edge")
     halo = plan.halo
     rows = np.arange(len(node))
-    ends = node + halo
-    fa = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
-    ends[rows, axis] += 1
-    fb = sampled[ends[:, 0], ends[:, 1], ends[:, 2]]
+    # Each edge's two samples by flat index (np.take: faster than indexing by three arrays).
+    strides = np.array([sampled.shape[1] * sampled.shape[2], sampled.shape[2], 1])  # C order
+    first = (node + halo) @ strides
+    fa = np.take(sampled, first)
+    fb = np.take(sampled, first + strides[axis])
     t, normals, kink = worker.hermite.edges(node + start, axis, fa, fb, plan.grid)
     grid = plan.grid
 
@@ -424,7 +431,7 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
 
     cells = np.asarray(sampled.shape) - 2 * halo - 1
     local = node.astype(np.float64)
-    local[rows, axis] += t
+    local.reshape(-1)[3 * rows + axis] += t  # (a flat index: faster than [rows, axis])
     triangles = worker.hermite.triangles(faces, local, normals, cells)
     mesh = sharp.sharpen(sampled, node, axis, faces, local, normals, order=keys, surface=surface,
                          triangles=triangles, kink=kink, distance=distance)

@@ -320,7 +320,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "timings": watch.finish(),
         "memory_estimate_bytes": estimate,
         "triangles_estimate": triangles,
-        "peak_memory_bytes": memory.peak(),
+        "peak_memory_bytes": memory.peak(children=streamed.helper_peak_bytes),
         "max_vertex_error": float(vertex_error),
         "warnings": warnings,
         "scene": scene.source,

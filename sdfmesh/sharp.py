@@ -281,7 +281,8 @@ def _boundary_half_edges(node, axis, faces, tri_cell) -> _HalfEdges:
     a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
     triangle = np.repeat(np.arange(len(faces)), 3)
     others = np.arange(3)
-    on = (node[a] == node[b]) & (others != axis[a][:, None]) & (others != axis[b][:, None])
+    on = np.take(node, a, axis=0) == np.take(node, b, axis=0)
+    on &= (others != axis[a][:, None]) & (others != axis[b][:, None])
     keep = on.any(axis=1)
     face_axis = np.argmax(on[keep], axis=1)
     cell = tri_cell[triangle[keep]]
@@ -579,7 +580,7 @@ def _assemble(local, faces, fan_triangle, edges, fan, fp: _FacePoints, centres) 
     v_mc, v_face = len(local), len(fp.position)
     fan_slots = np.flatnonzero(fan)
     kept_rows = np.flatnonzero(~fan_triangle)
-    kept = faces[kept_rows]
+    kept = np.take(faces, kept_rows, axis=0)  # (faster than faces[kept_rows])
     take = fan[edges.slot]
     centre = v_mc + v_face + np.searchsorted(fan_slots, edges.slot[take])
     a, b, f = edges.a[take], edges.b[take], fp.edge[take]
@@ -588,7 +589,7 @@ def _assemble(local, faces, fan_triangle, edges, fan, fp: _FacePoints, centres) 
     fans = [np.stack([a[plain], b[plain], centre[plain]], 1),
             np.stack([a[split], v_mc + f[split], centre[split]], 1),
             np.stack([v_mc + f[split], b[split], centre[split]], 1)]
-    out = np.concatenate([kept, *fans]).astype(np.int32)
+    out = np.concatenate([kept, *fans], dtype=np.int32)
     from_triangle = edges.triangle[take]
     origin = np.concatenate([kept_rows, from_triangle[plain], from_triangle[split],
                              from_triangle[split]])
@@ -614,13 +615,16 @@ def check_fans(mesh: SharpMesh, marching_vertices: int, cells) -> list[str]:
     within = np.all(np.where(others, (off > 0) & (off < 1), True), axis=1)
     if not np.all(in_plane & within):
         problems.append(f"{int(np.sum(~(in_plane & within)))} face points outside their faces")
-    centre_rows = np.flatnonzero(np.any(mesh.faces >= marching_vertices + len(fp), axis=1))
-    tri = mesh.faces[centre_rows]
-    centre = mesh.local[tri[:, 2]]
+    # (np.take: several times faster than fancy indexing for rows of a 2-D array)
+    centre_rows = np.flatnonzero((mesh.faces >= marching_vertices + len(fp)).ravel()) // 3
+    if np.any(centre_rows[1:] == centre_rows[:-1]):
+        problems.append("fan triangles with two cell points")
+    tri = np.take(mesh.faces, centre_rows, axis=0)
+    centre = np.take(mesh.local, tri[:, 2], axis=0)
     base = np.floor(centre)
     if not np.all((centre - base > 0) & (centre - base < 1)):
         problems.append("cell points on their cell's faces")
-    corners = mesh.local[tri[:, :2]]
+    corners = np.take(mesh.local, tri[:, :2], axis=0)
     if not np.all((corners >= base[:, None] - 1e-9) & (corners <= base[:, None] + 1 + 1e-9)):
         problems.append("fan triangles reaching outside their cell")
     return problems

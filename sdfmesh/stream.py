@@ -19,6 +19,7 @@ from . import certify
 from .bricks import (BrickMesh, BrickPlan, certify_only, measure_brick, sample_and_mesh,
                      sharpen_brick, simplify_brick)
 from .errors import NothingToMesh, UsageError
+from .simplify_worker import SimplifierProcess, simplifier_choice
 
 
 class _Growing:
@@ -94,6 +95,7 @@ class StreamedMesh:
     face_error: np.ndarray | None = None  # (F,) distance bounds of simplified bricks' faces
     surface_sample: np.ndarray | None = None  # vertices of the bricks before simplifying
     triangles_meshed: int = 0  # triangles before the bricks were simplified
+    helper_peak_bytes: int = 0  # peak memory of the simplifier's process, if one ran
 
 
 class Assembler:
@@ -119,6 +121,7 @@ class Assembler:
         self.face_errors: list[np.ndarray] = []  # simplified bricks' distance bounds, in order
         self.surface_samples: list[np.ndarray] = []  # and some of their vertices from before
         self.triangles_meshed = 0  # before simplification
+        self.helper_peak_bytes = 0  # the simplifier process's peak memory
 
     def add(self, piece: BrickMesh | None, elsewhere: bool = False):
         if piece is None:  # not sampled: it could hold no surface
@@ -180,7 +183,8 @@ class Assembler:
             timings=self.timings, evaluated_elsewhere=self.evaluated_elsewhere, sharp=self.sharp,
             face_error=np.concatenate(self.face_errors) if self.face_errors else None,
             surface_sample=(np.concatenate(self.surface_samples) if self.surface_samples
-                            else None), triangles_meshed=self.triangles_meshed)
+                            else None), triangles_meshed=self.triangles_meshed,
+            helper_peak_bytes=self.helper_peak_bytes)
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
@@ -191,8 +195,9 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
     another's stage (the kernels, VTK and most NumPy calls release the GIL):
     while one brick is sharpened (with sharp features), certified and welded here,
     the next is sampled and meshed on a second thread and, with a tolerance, the
-    one before is simplified on a third (NumPy alone, no OpenCL queue).  Each
-    stage has kernels and a queue of its own.  At most three bricks are in flight;
+    one before is simplified by a third (NumPy alone, no OpenCL queue), which hands
+    it to a process of its own (simplify_worker.py says why).  Each stage has
+    kernels and a queue of its own.  At most three bricks are in flight;
     they are welded in order, so the mesh is the same.
     """
     from collections import deque
@@ -212,23 +217,31 @@ def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,
         if progress:
             progress(welded, total)
 
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-brick") as sampler, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="sdfmesh-simplify") as simplifier:
-        ahead = sampler.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
-        if plan.tolerance:  # its imports while the first brick is sampled, not after
-            simplifier.submit(_import_simplifier)
-        for n in range(total):
-            piece = ahead.result()
-            if n + 1 < total:
-                ahead = sampler.submit(sample_and_mesh, worker, plan, indices[n + 1])
-            if piece is not None:
-                sharpen_brick(worker, plan, piece)
-                certify_only(worker, plan, piece)
-            simplifying.append(simplifier.submit(_simplified, plan, piece))
-            if len(simplifying) > 1:
+    process = (SimplifierProcess() if plan.tolerance and total
+               and simplifier_choice() == "process" else None)
+    simplify = process.simplify if process else None
+    try:
+        with ThreadPoolExecutor(1, thread_name_prefix="sdfmesh-brick") as sampler, \
+                ThreadPoolExecutor(1, thread_name_prefix="sdfmesh-simplify") as simplifier:
+            ahead = sampler.submit(sample_and_mesh, worker, plan, indices[0]) if total else None
+            if plan.tolerance:  # its imports while the first brick is sampled, not after
+                simplifier.submit(_import_simplifier)
+            for n in range(total):
+                piece = ahead.result()
+                if n + 1 < total:
+                    ahead = sampler.submit(sample_and_mesh, worker, plan, indices[n + 1])
+                if piece is not None:
+                    sharpen_brick(worker, plan, piece)
+                    certify_only(worker, plan, piece)
+                simplifying.append(simplifier.submit(_simplified, plan, piece, simplify))
+                if len(simplifying) > 1:
+                    weld_oldest()
+            while simplifying:
                 weld_oldest()
-        while simplifying:
-            weld_oldest()
+    finally:  # after the threads have stopped using it
+        if process:
+            process.close()
+            assembler.helper_peak_bytes = process.peak_bytes
     return assembler.finish()
 
 
@@ -239,8 +252,8 @@ def _import_simplifier():
     from . import simplify  # noqa: F401
 
 
-def _simplified(plan: BrickPlan, piece: BrickMesh | None) -> BrickMesh | None:
-    return None if piece is None else simplify_brick(plan, piece)
+def _simplified(plan: BrickPlan, piece: BrickMesh | None, simplify) -> BrickMesh | None:
+    return None if piece is None else simplify_brick(plan, piece, simplify)
 
 
 def _number(piece: BrickMesh, numbered: int, seams: _SeamRegistry):

@@ -192,6 +192,12 @@ def test_broken_premises_are_reported(monkeypatch):
     corner = mesh.faces[np.flatnonzero(mesh.faces[:, 2] == centre)[0], 0]
     mesh.local[corner] += 3.0  # a fan's other corner far away
     assert any("outside their cell" in p for p in real(mesh, marching, cells))
+    mesh.local[:] = original
+    first_cell_point = marching + len(mesh.face_keys)
+    row = np.flatnonzero(mesh.faces[:, 2] == centre)[0]
+    assert first_cell_point < centre
+    mesh.faces[row, 0] = first_cell_point  # a fan triangle on two cell points
+    assert any("two cell points" in p for p in real(mesh, marching, cells))
 
 
 def test_sheet_table_matches_the_brick_triangulation(rng):

@@ -1,0 +1,134 @@
+"""The bricks' simplifier in a process of its own, beside the one that samples,
+meshes and sharpens them.
+
+Why a process and not the thread it was: the simplifier and the sharp features are
+both long chains of NumPy calls, and two such chains in one process take turns on
+the GIL.  Measured on the level-3 sponge at 512 (64 bricks, 2 cores), sharpening
+and then simplifying every brick: 12.2 s one after the other, 10.7 s on two
+threads, 8.0 s in two processes (the simplifier's own CPU: 7.3 s alone, 9.8 s on a
+thread beside the sharpening, 7.9 s in a process).  The whole `--sharp --tolerance`
+command: 8% faster, median of six interleaved pairs (README).
+
+The child is a fresh interpreter (`python -c ...`) on a socket pair, as the live
+view's worker is: forking a process that runs OpenCL threads is unsafe.  It runs
+simplify.simplify, a pure function of its arrays, so the answer is the same bits
+as here.  Where the child cannot start, or dies, the bricks are simplified here
+instead: the same result, only slower.  SDFMESH_SIMPLIFIER=thread keeps them here
+from the start (to compare the two).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+
+from .errors import UsageError
+
+CHOICES = ("process", "thread")
+
+
+def simplifier_choice() -> str:
+    """Where the bricks are simplified: SDFMESH_SIMPLIFIER, 'process' by default."""
+    value = os.environ.get("SDFMESH_SIMPLIFIER", "process").strip().lower() or "process"
+    if value not in CHOICES:
+        raise UsageError(f"SDFMESH_SIMPLIFIER={value!r} is not one of {', '.join(CHOICES)}")
+    return value
+
+
+class SimplifierProcess:
+    """simplify.simplify(vertices, faces, tolerance, locked=...) in a child process,
+    one call at a time.  Start it early: the child's imports (NumPy, SciPy,
+    manifold3d) then overlap the first brick's sampling."""
+
+    def __init__(self):
+        from multiprocessing.connection import Connection
+
+        self._lock = threading.Lock()
+        self._conn = self._process = None
+        self.fell_back = False  # the child could not start or died: simplified here since
+        self.peak_bytes = 0  # the child's peak resident memory, known once it has ended
+        try:
+            mine, theirs = socket.socketpair()
+            code = f"from sdfmesh.simplify_worker import serve; serve({theirs.fileno()})"
+            self._process = subprocess.Popen([sys.executable, "-c", code],
+                                             pass_fds=(theirs.fileno(),))
+            theirs.close()
+            self._conn = Connection(mine.detach())
+        except OSError:
+            self.fell_back = True
+
+    def simplify(self, vertices, faces, tolerance: float, locked):
+        with self._lock:
+            if not self.fell_back:
+                try:
+                    self._conn.send((vertices, faces, tolerance, locked))
+                    ok, answer = self._conn.recv()
+                except (EOFError, OSError):  # the child died (out of memory, killed)
+                    self.fell_back = True
+                    self._stop()
+                else:
+                    if not ok:
+                        raise answer  # simplify's own error, as it would be raised here
+                    return answer
+        from .simplify import simplify
+
+        return simplify(vertices, faces, tolerance, locked=locked)
+
+    def close(self):
+        """Let the child go (it reports its peak memory as it leaves)."""
+        if self._process is None:
+            return
+        try:
+            self._conn.send(None)
+            if self._conn.poll(5):
+                self.peak_bytes = int(self._conn.recv())
+        except (EOFError, OSError):
+            pass
+        self._stop()
+
+    def _stop(self):
+        try:
+            self._process.wait(5)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+        self._conn.close()
+        self._process = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def serve(fd: int):
+    """The child's loop: one brick a message; None to stop, answered by its peak memory."""
+    from multiprocessing.connection import Connection
+
+    from .simplify import simplify
+
+    conn = Connection(fd)
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:  # the parent has gone
+            return
+        if job is None:
+            conn.send(_peak_resident_bytes())
+            return
+        vertices, faces, tolerance, locked = job
+        try:
+            answer = (True, simplify(vertices, faces, tolerance, locked=locked))
+        except Exception as e:  # noqa: BLE001  (sent back and raised there)
+            answer = (False, e)
+        conn.send(answer)
+
+
+def _peak_resident_bytes() -> int:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kibibytes
