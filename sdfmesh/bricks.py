@@ -350,7 +350,7 @@ def simplify_brick(plan: BrickPlan, piece: BrickMesh, simplify=None) -> BrickMes
     what stands for it (simplify_worker.SimplifierProcess.simplify)."""
     if plan.tolerance > 0 and len(piece.faces):
         clock = time.perf_counter()
-        _simplify(piece, plan.tolerance, simplify)
+        _simplify(piece, plan.tolerance, simplify, _seam_faces(plan, piece))
         piece.timings["simplify"] = time.perf_counter() - clock
     return piece
 
@@ -370,7 +370,7 @@ def measure_brick(worker: BrickMesher, plan: BrickPlan, piece: BrickMesh) -> Bri
     return piece
 
 
-def _simplify(piece: BrickMesh, tolerance: float, simplify=None):
+def _simplify(piece: BrickMesh, tolerance: float, simplify=None, seams=None):
     """The brick simplified with its seam locked, so that it still welds to its
     neighbours vertex for vertex; its certificate follows (the simplifier keeps the
     topology: the same parts, and V - F/2 is recounted)."""
@@ -380,7 +380,7 @@ def _simplify(piece: BrickMesh, tolerance: float, simplify=None):
     pick = np.random.default_rng(piece.index).choice(len(piece.verts), SURFACE_SAMPLE)
     piece.surface_sample = piece.verts[pick]
     piece.triangles_meshed = len(piece.faces)
-    out = simplify(piece.verts, piece.faces, tolerance, locked=piece.on_seam)
+    out = simplify(piece.verts, piece.faces, tolerance, locked=piece.on_seam, seams=seams)
     source = out.source_vertex
     top = piece.topology
     if top is not None:
@@ -393,6 +393,19 @@ def _simplify(piece: BrickMesh, tolerance: float, simplify=None):
     piece.keys, piece.on_seam = piece.keys[source], piece.on_seam[source]
     piece.faces = np.ascontiguousarray(out.faces, dtype=np.int32)
     piece.face_error = out.face_error
+
+
+def _seam_faces(plan: BrickPlan, piece: BrickMesh) -> np.ndarray:
+    """Which faces of its brick (bits 2 d + side) each seam vertex lies on (0 elsewhere).
+    Seam vertices lie in the face planes exactly (grid edges and face points there)."""
+    grid = plan.grid
+    g = (piece.verts.astype(np.float64) - grid.origin) / grid.h - plan.start(piece.index)
+    cells = plan.samples(piece.index) - 1
+    mask = np.zeros(len(g), np.uint8)
+    for d in range(3):
+        mask |= (np.abs(g[:, d]) < 1e-3).astype(np.uint8) << (2 * d)
+        mask |= (np.abs(g[:, d] - cells[d]) < 1e-3).astype(np.uint8) << (2 * d + 1)
+    return np.where(piece.on_seam, mask, 0).astype(np.uint8)
 
 
 def _scene_units(grid, start, local) -> np.ndarray:

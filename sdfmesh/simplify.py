@@ -83,13 +83,17 @@ FLAT_SHARE = 0.1
 
 
 def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
-             curved: bool = False, flat_tolerance: float | None = None) -> Simplified:
+             curved: bool = False, flat_tolerance: float | None = None,
+             seams=None) -> Simplified:
     """Simplify a closed (or locked-boundary) oriented manifold mesh within `tolerance`.
 
     vertices (V, 3) float, faces (F, 3) int, counter-clockwise seen from outside.
     locked (V,) bool: vertices that must be kept (with every edge between two of
         them on the mesh boundary).  Vertices on the boundary of an open mesh are
         always kept, locked or not.
+    seams (V,) int: for a brick, which of its faces (bits) each locked vertex lies
+        on; no new edge joins two vertices on one face (the neighbour across it,
+        simplified alone, could make the same edge: four triangles on it).
     face_error (F,) float: the distance bound each input face already carries
         (from an earlier pass); the output's bound includes it.
     curved: after merging flat regions, let manifold3d's simplifier (edge
@@ -118,7 +122,8 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
         source = np.flatnonzero(used)
         renumber = np.cumsum(used) - 1
         verts, tris, locked = verts[source], np.take(renumber, tris), locked[source]
-    flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error)
+        seams = None if seams is None else np.asarray(seams)[source]
+    flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error, seams)
     if source is not None:
         flat.faces = np.take(source, flat.faces)
     out = _compact(vertices, flat.faces, flat.face_error)
@@ -131,7 +136,7 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
     return out
 
 
-def _merge_flat(verts, tris, tolerance, locked, face_error) -> "_PassResult":
+def _merge_flat(verts, tris, tolerance, locked, face_error, seams=None) -> "_PassResult":
     """The flat-region pass, repeated until no region it tries turns out unsuitable.
 
     Everything that does not depend on which faces are set aside (topology,
@@ -152,7 +157,7 @@ def _merge_flat(verts, tris, tolerance, locked, face_error) -> "_PassResult":
     while True:  # each failed attempt keeps more faces as they are, so this ends
         attempt += 1
         result = _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol,
-                             locked, face_error, keep_faces)
+                             locked, face_error, keep_faces, seams)
         if not result.failed_faces.size:
             break
         if keep_faces[result.failed_faces].all():
@@ -625,7 +630,7 @@ class _PassResult:
 
 
 def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, locked,
-                face_error, keep_faces) -> _PassResult:
+                face_error, keep_faces, seams=None) -> _PassResult:
     """One attempt: regions, their boundary chains, dropped vertices, new triangles.
 
     Faces that make a region unsuitable (too far from its plane, or where its
@@ -651,7 +656,7 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     kept, chain_dev, chains = _keep_vertices(verts, boundary, chain_limit)
     loops = _Loops(boundary, chains)
     new_faces, new_error, failed = _triangulate_regions(verts, tris, topo, regions, loops,
-                                                         chain_dev, face_error)
+                                                         chain_dev, face_error, seams)
     if failed.size:
         return _PassResult(tris, face_error, failed, {})
     info = {"regions": int(regions.merged.sum()),
@@ -1094,7 +1099,7 @@ class _Loops:
         self.loop = leader[order]
 
 
-def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_error):
+def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_error, seams):
     """New faces for the merged regions, unmerged faces as they were.
 
     Returns (faces, their error bounds, faces of regions that failed), a failed
@@ -1124,19 +1129,27 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     faces = np.concatenate([kept_faces, loops.vertex[rows]])
     error = np.concatenate([face_error[keep], region_error[loops.region[rows[:, 0]]]])
     unsound = _unsound_regions(faces, len(kept_faces), loops.region[rows[:, 0]],
-                               topo.start[topo.open], topo.end_of(topo.open), len(verts))
+                               topo.start[topo.open], topo.end_of(topo.open), len(verts), seams)
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
     return faces, error, np.empty(0, np.int64)
 
 
-def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices):
+def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices, seams):
     """Regions whose new faces break the output's edges, however the argument failed.
 
     Every directed edge of the output must be used once, and have its reverse,
     unless it is a boundary edge of the input (which all stay, since their
     vertices do).  A region whose boundary doubles back on itself (a needle
     that two regions on different planes both fill) would break that.
+
+    Nor may a new face lie back to back with another on the same three
+    vertices: a speck thinner than the tolerance (a flat tetrahedron) would
+    become such a pair, a closed part of no volume that manifold3d deletes.
+    Nor may a new edge join two vertices on one face of a brick (seams) other
+    than along the input's boundary: the neighbour across that face,
+    simplified alone, may make the same edge, which four triangles would then
+    share once the bricks are welded.
     """
     n = np.int64(n_vertices)
     start, end = faces.ravel().astype(np.int64), faces[:, [1, 2, 0]].ravel().astype(np.int64)
@@ -1147,6 +1160,21 @@ def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices
     reverse = end * n + start
     found = np.minimum(np.searchsorted(key, reverse), len(key) - 1)
     lonely = key[found] != reverse
+    twin_face = np.where(lonely, -1, order[found] // 3).reshape(-1, 3)
+    back_to_back = ((twin_face[:, 0] >= 0) & (twin_face[:, 0] == twin_face[:, 1])
+                    & (twin_face[:, 1] == twin_face[:, 2]))
+    back_to_back[:n_kept] = False  # (an input's own pair is not a region's doing)
+    bad.reshape(-1, 3)[back_to_back] = True
+    if seams is not None:
+        new = np.arange(len(start)) >= 3 * n_kept
+        across = new & ((seams[start] & seams[end]) != 0)
+        if across.any():
+            across = np.flatnonzero(across)
+            boundary = np.sort(open_start * n + open_end)
+            want = start[across] * n + end[across]
+            there = np.minimum(np.searchsorted(boundary, want), max(len(boundary) - 1, 0))
+            on_boundary = (boundary[there] == want) if len(boundary) else np.zeros(len(want), bool)
+            bad[across[~on_boundary]] = True
     if lonely.any():  # allowed only on the input's own boundary
         lonely = np.flatnonzero(lonely)
         boundary = np.sort(open_start * n + open_end)

@@ -39,7 +39,7 @@ def simplifier_choice() -> str:
 
 
 class SimplifierProcess:
-    """simplify.simplify(vertices, faces, tolerance, locked=...) in a child process,
+    """simplify.simplify(vertices, faces, tolerance, locked=..., seams=...) in a child process,
     one call at a time.  Start it early: the child's imports (NumPy, SciPy,
     manifold3d) then overlap the first brick's sampling."""
 
@@ -60,11 +60,11 @@ class SimplifierProcess:
         except OSError:
             self.fell_back = True
 
-    def simplify(self, vertices, faces, tolerance: float, locked):
+    def simplify(self, vertices, faces, tolerance: float, locked, seams=None):
         with self._lock:
             if not self.fell_back:
                 try:
-                    self._conn.send((vertices, faces, tolerance, locked))
+                    self._conn.send((vertices, faces, tolerance, locked, seams))
                     ok, answer = self._conn.recv()
                 except (EOFError, OSError):  # the child died (out of memory, killed)
                     self.fell_back = True
@@ -75,7 +75,7 @@ class SimplifierProcess:
                     return answer
         from .simplify import simplify
 
-        return simplify(vertices, faces, tolerance, locked=locked)
+        return simplify(vertices, faces, tolerance, locked=locked, seams=seams)
 
     def close(self):
         """Let the child go (it reports its peak memory as it leaves)."""
@@ -120,9 +120,9 @@ def serve(fd: int):
         if job is None:
             conn.send(_peak_resident_bytes())
             return
-        vertices, faces, tolerance, locked = job
+        vertices, faces, tolerance, locked, seams = job
         try:
-            answer = (True, simplify(vertices, faces, tolerance, locked=locked))
+            answer = (True, simplify(vertices, faces, tolerance, locked=locked, seams=seams))
         except Exception as e:  # noqa: BLE001  (sent back and raised there)
             answer = (False, e)
         conn.send(answer)

@@ -366,6 +366,20 @@ def test_faces_that_used_up_their_tolerance_merge_only_where_exactly_flat():
 
 # -- refusals -------------------------------------------------------------------
 
+def test_a_speck_thinner_than_the_tolerance_keeps_its_volume():
+    """A flat tetrahedron's three upper faces are one plane within the tolerance; merged,
+    they would lie back to back with its base: a closed part of no volume (manifold3d
+    deletes it)."""
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 1e-4]], float)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    out = simplify(verts, faces, 1e-2)
+    triples = {tuple(sorted(f)) for f in out.faces.tolist()}
+    assert len(triples) == len(out.faces)
+    check = check_mesh(out.vertices, out.faces, use_manifold3d=True)
+    assert check.manifold and check.components == 1
+    assert check.volume == pytest.approx(1e-4 / 6)
+
+
 def test_refuses_non_manifold_and_malformed_input():
     verts, faces = voxel_surface(np.ones((2, 2, 2), bool))
     with pytest.raises(ValueError, match="more than two"):

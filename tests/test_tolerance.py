@@ -47,6 +47,7 @@ def test_flat_sponge_collapses_and_keeps_its_genus():
 @pytest.mark.parametrize("example, resolution", [
     ("menger.toml", 40), ("sierpinski.toml", 48), ("part.toml", 56), ("rock.toml", 40),
     ("mandelbulb.toml", 40),
+    ("mandelbulb.toml", 48),  # bricks' new edges along a shared seam: four triangles on one edge
 ])
 def test_every_example_keeps_its_topology_and_the_bound(example, resolution):
     scene = load_scene(f"examples/{example}")
