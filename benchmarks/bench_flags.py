@@ -8,6 +8,7 @@ ratio to the first one, run by run.
 
     python benchmarks/bench_flags.py                       # the sponge at 512, 3 runs
     python benchmarks/bench_flags.py --runs 5 --resolution 256
+    python benchmarks/bench_flags.py --variants "default,--sharp --tolerance 0.25vox,--sharp --tolerance 0.25vox (simplifier thread)"
 """
 
 from __future__ import annotations
@@ -29,16 +30,23 @@ VARIANTS = {
     "default": [],
     "--sharp": ["--sharp"],
     "--sharp --tolerance 0.25vox": ["--sharp", "--tolerance", "0.25vox"],
+    # the same command with the bricks simplified on a thread of this process, as before
+    # sdfmesh/simplify_worker.py (not run unless asked for with --variants)
+    "--sharp --tolerance 0.25vox (simplifier thread)": ["--sharp", "--tolerance", "0.25vox"],
 }
+ENVIRONMENT = {"--sharp --tolerance 0.25vox (simplifier thread)": {"SDFMESH_SIMPLIFIER": "thread"}}
+DEFAULT_VARIANTS = list(VARIANTS)[:3]
 
 
-def run_once(scene: Path, resolution: int, flags: list[str], folder: Path) -> dict:
+def run_once(scene: Path, resolution: int, flags: list[str], folder: Path,
+             environment: dict | None = None) -> dict:
     out, report = folder / "mesh.glb", folder / "report.json"
     command = [sys.executable, "-m", "sdfmesh.cli", "mesh", str(scene), "--resolution",
                str(resolution), "-o", str(out), "--report", str(report), "-q", *flags]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    proc = subprocess.run(command, capture_output=True, text=True)
+    proc = subprocess.run(command, capture_output=True, text=True,
+                          env={**os.environ, **(environment or {})})
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its own children
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -56,7 +64,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scene", default=str(ROOT / "examples" / "menger.toml"))
     parser.add_argument("--resolution", type=int, default=512)
     parser.add_argument("--runs", type=int, default=3)
-    parser.add_argument("--variants", default=",".join(VARIANTS),
+    parser.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
                         help="comma-separated names from: " + ", ".join(VARIANTS))
     args = parser.parse_args(argv)
     names = [v.strip() for v in args.variants.split(",")]
@@ -68,7 +76,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as folder:
         for i in range(args.runs):
             for name in names:
-                r = run_once(Path(args.scene), args.resolution, VARIANTS[name], Path(folder))
+                r = run_once(Path(args.scene), args.resolution, VARIANTS[name], Path(folder),
+                             ENVIRONMENT.get(name))
                 results[name].append(r)
                 print(f"run {i + 1}/{args.runs} {name}: {r['wall']:.2f} s", flush=True)
     base = results[names[0]]

@@ -109,6 +109,13 @@ def _surface_cells(evaluator, grid: Grid, rows: int = 32) -> tuple[int, bool]:
     return total, outside
 
 
+def peak_memory_bytes() -> int:
+    """Peak resident memory of this process so far (Linux reports kibibytes)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def proc_bytes(path: str, field: str) -> int | None:
     """A "Field:   N kB" line of a /proc file in bytes; None where there is none."""
     try:

@@ -6,7 +6,6 @@ Each stage returns plain values, so the Python API can stop at any of them:
 
 from __future__ import annotations
 
-import resource
 import time
 from contextlib import contextmanager
 import numpy as np
@@ -18,7 +17,7 @@ from .geometry import project_vertices, triangle_cross
 from .grid import (GRID_OFFSET, PAD_CELLS, TIE_FRACTION, Grid, float32_sign_errors, plan_grid,
                    resolution_for_feature)
 from .memory import (check_stream_memory, default_memory_budget, estimate_peak_bytes,
-                     estimate_triangles, proc_bytes)
+                     estimate_triangles, peak_memory_bytes, proc_bytes)
 from .nodes import Node, Offset
 from .parts import component_volumes, remove_small_parts, volumes_by_label
 from .progress import QUIET, Progress
@@ -561,7 +560,3 @@ def high_water_mark() -> int:
     found = proc_bytes("/proc/self/status", "VmHWM")
     return peak_memory_bytes() if found is None else found
 
-
-def peak_memory_bytes() -> int:
-    """Peak resident memory of this process so far (Linux reports kibibytes)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

@@ -108,8 +108,8 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
         tolerance when curved is False and nothing later will use the rest.
         Use the same value for every pass of a brick-then-whole pipeline.
     """
-    verts, tris, locked, face_error = _check_arguments(vertices, faces, tolerance, locked,
-                                                        face_error)
+    verts, tris, locked, face_error, seams = _check_arguments(vertices, faces, tolerance,
+                                                               locked, face_error, seams)
     if flat_tolerance is None:
         flat_tolerance = tolerance * (FLAT_SHARE if curved else 1.0)
     # Work on the vertices the faces use (a brick's faces may index a whole
@@ -122,7 +122,7 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
         source = np.flatnonzero(used)
         renumber = np.cumsum(used) - 1
         verts, tris, locked = verts[source], np.take(renumber, tris), locked[source]
-        seams = None if seams is None else np.asarray(seams)[source]
+        seams = None if seams is None else seams[source]
     flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error, seams)
     if source is not None:
         flat.faces = np.take(source, flat.faces)
@@ -246,7 +246,7 @@ def _euler_and_parts(faces, n_vertices):
     return len(used) - len(a) // 2 + len(faces), int(parts)
 
 
-def _check_arguments(vertices, faces, tolerance, locked, face_error):
+def _check_arguments(vertices, faces, tolerance, locked, face_error, seams=None):
     verts = np.asarray(vertices, dtype=np.float64)
     tris = np.asarray(faces)
     if verts.ndim != 2 or verts.shape[1] != 3:
@@ -267,7 +267,12 @@ def _check_arguments(vertices, faces, tolerance, locked, face_error):
                   else np.asarray(face_error, dtype=np.float64))
     if face_error.shape != (len(tris),):
         raise ValueError(f"face_error must have shape ({len(tris)},), got {face_error.shape}")
-    return verts, tris, locked, face_error
+    if seams is not None:
+        seams = np.asarray(seams)
+        if seams.shape != (len(verts),) or not np.issubdtype(seams.dtype, np.integer):
+            raise ValueError(f"seams must be integers of shape ({len(verts)},), got "
+                             f"{seams.dtype} {seams.shape}")
+    return verts, tris, locked, face_error, seams
 
 
 # Faces (or pairs) per block where a chain of per-face arithmetic runs block
@@ -1165,23 +1170,20 @@ def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices
                     & (twin_face[:, 1] == twin_face[:, 2]))
     back_to_back[:n_kept] = False  # (an input's own pair is not a region's doing)
     bad.reshape(-1, 3)[back_to_back] = True
+    boundary = np.sort(open_start * n + open_end)
+
+    def on_input_boundary(rows):  # are these half-edges ones the input leaves open?
+        if not len(boundary):
+            return np.zeros(len(rows), bool)
+        want = start[rows] * n + end[rows]
+        return boundary[np.minimum(np.searchsorted(boundary, want), len(boundary) - 1)] == want
+
     if seams is not None:
-        new = np.arange(len(start)) >= 3 * n_kept
-        across = new & ((seams[start] & seams[end]) != 0)
-        if across.any():
-            across = np.flatnonzero(across)
-            boundary = np.sort(open_start * n + open_end)
-            want = start[across] * n + end[across]
-            there = np.minimum(np.searchsorted(boundary, want), max(len(boundary) - 1, 0))
-            on_boundary = (boundary[there] == want) if len(boundary) else np.zeros(len(want), bool)
-            bad[across[~on_boundary]] = True
-    if lonely.any():  # allowed only on the input's own boundary
-        lonely = np.flatnonzero(lonely)
-        boundary = np.sort(open_start * n + open_end)
-        want = start[lonely] * n + end[lonely]
-        there = np.minimum(np.searchsorted(boundary, want), max(len(boundary) - 1, 0))
-        allowed = boundary[there] == want if len(boundary) else np.zeros(len(want), bool)
-        bad[lonely[~allowed]] = True
+        new = np.arange(3 * n_kept, len(start))
+        across = new[(seams[start[new]] & seams[end[new]]) != 0]
+        bad[across[~on_input_boundary(across)]] = True
+    lonely = np.flatnonzero(lonely)  # allowed only on the input's own boundary
+    bad[lonely[~on_input_boundary(lonely)]] = True
     if not bad.any():
         return np.empty(0, np.int64)
     # Blame the regions whose new faces hold a broken edge, or failing that

@@ -9,9 +9,8 @@ threads, 8.0 s in two processes (the simplifier's own CPU: 7.3 s alone, 9.8 s on
 thread beside the sharpening, 7.9 s in a process).  The whole `--sharp --tolerance`
 command: 8% faster, median of six interleaved pairs (README).
 
-The child is a fresh interpreter (`python -c ...`) on a socket pair, as the live
-view's worker is: forking a process that runs OpenCL threads is unsafe.  It runs
-simplify.simplify, a pure function of its arrays, so the answer is the same bits
+The child is a fresh interpreter on a socket pair (sdfmesh/child.py says why).  It
+runs simplify.simplify, a pure function of its arrays, so the answer is the same bits
 as here.  Where the child cannot start, or dies, the bricks are simplified here
 instead: the same result, only slower.  SDFMESH_SIMPLIFIER=thread keeps them here
 from the start (to compare the two).
@@ -20,11 +19,10 @@ from the start (to compare the two).
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
-import sys
 import threading
 
+from . import child
 from .errors import UsageError
 
 CHOICES = ("process", "thread")
@@ -44,19 +42,12 @@ class SimplifierProcess:
     manifold3d) then overlap the first brick's sampling."""
 
     def __init__(self):
-        from multiprocessing.connection import Connection
-
         self._lock = threading.Lock()
         self._conn = self._process = None
         self.fell_back = False  # the child could not start or died: simplified here since
         self.peak_bytes = 0  # the child's peak resident memory, known once it has ended
         try:
-            mine, theirs = socket.socketpair()
-            code = f"from sdfmesh.simplify_worker import serve; serve({theirs.fileno()})"
-            self._process = subprocess.Popen([sys.executable, "-c", code],
-                                             pass_fds=(theirs.fileno(),))
-            theirs.close()
-            self._conn = Connection(mine.detach())
+            self._process, self._conn = child.start("sdfmesh.simplify_worker", "serve")
         except OSError:
             self.fell_back = True
 
@@ -107,28 +98,14 @@ class SimplifierProcess:
 
 def serve(fd: int):
     """The child's loop: one brick a message; None to stop, answered by its peak memory."""
-    from multiprocessing.connection import Connection
-
+    from .memory import peak_memory_bytes
     from .simplify import simplify
 
-    conn = Connection(fd)
-    while True:
-        try:
-            job = conn.recv()
-        except EOFError:  # the parent has gone
-            return
-        if job is None:
-            conn.send(_peak_resident_bytes())
-            return
+    def answer(job):
         vertices, faces, tolerance, locked, seams = job
         try:
-            answer = (True, simplify(vertices, faces, tolerance, locked=locked, seams=seams))
+            return True, simplify(vertices, faces, tolerance, locked=locked, seams=seams)
         except Exception as e:  # noqa: BLE001  (sent back and raised there)
-            answer = (False, e)
-        conn.send(answer)
+            return False, e
 
-
-def _peak_resident_bytes() -> int:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kibibytes
+    child.serve(fd, answer, farewell=peak_memory_bytes)

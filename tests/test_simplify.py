@@ -392,3 +392,5 @@ def test_refuses_non_manifold_and_malformed_input():
         simplify(verts, faces, -1.0)
     with pytest.raises(ValueError):
         simplify(verts, faces, 0.1, locked=np.zeros(3, bool))
+    with pytest.raises(ValueError, match="seams"):
+        simplify(verts, faces, 0.1, seams=np.zeros(3, np.uint8))

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import socket
 import tempfile
 import threading
 import traceback
 from pathlib import Path
 
+from .. import child
 from ..errors import SdfmeshError, ValidationError
 from ..scene import scene_from_table
 from .requests import RequestError, error_status
@@ -23,9 +23,7 @@ class MeshWorker:
     validator starts a child of its own).  One job at a time: a second one is
     refused (409) rather than queued behind a slow one.
 
-    The worker is a fresh interpreter (`python -c ...`) talking over a socket pair,
-    not a multiprocessing child: "spawn" would re-run the caller's main script, and
-    forking a process that runs OpenCL threads is unsafe.
+    The worker is a fresh interpreter on a socket pair (sdfmesh/child.py says why).
     """
 
     def __init__(self, seconds: float):
@@ -36,19 +34,11 @@ class MeshWorker:
         self._conn = None
 
     def start(self):
-        import subprocess
-        import sys
-        from multiprocessing.connection import Connection
-
         with self._start_lock:
             if self._process is not None and self._process.poll() is None:
                 return
-            mine, theirs = socket.socketpair()
-            code = f"from sdfmesh.view.worker import worker_main; worker_main({theirs.fileno()})"
-            self._process = subprocess.Popen([sys.executable, "-c", code],
-                                             pass_fds=(theirs.fileno(),), start_new_session=True)
-            theirs.close()
-            self._conn = Connection(mine.detach())
+            self._process, self._conn = child.start("sdfmesh.view.worker", "worker_main",
+                                                    start_new_session=True)
 
     def run(self, job: dict) -> dict:
         if not self._busy.acquire(blocking=False):
@@ -103,25 +93,18 @@ class MeshWorker:
 def worker_main(fd: int):
     """The worker's loop: one job per message, None to stop.  Keeps the last mesh, so
     that Export and Compare after Mesh do not mesh again."""
-    from multiprocessing.connection import Connection
-
-    conn = Connection(fd)
     last: dict = {}
-    while True:
+
+    def answer(job):
         try:
-            job = conn.recv()
-        except EOFError:  # the server has gone
-            return
-        if job is None:
-            return
-        try:
-            answer = {"ok": True, **run_job(job, last)}
+            return {"ok": True, **run_job(job, last)}
         except SdfmeshError as e:
-            answer = {"ok": False, "status": error_status(e), "error": str(e)}
+            return {"ok": False, "status": error_status(e), "error": str(e)}
         except Exception as e:  # report it to the page; the worker stays up
             traceback.print_exc()
-            answer = {"ok": False, "status": 500, "error": f"internal error: {type(e).__name__}: {e}"}
-        conn.send(answer)
+            return {"ok": False, "status": 500, "error": f"internal error: {type(e).__name__}: {e}"}
+
+    child.serve(fd, answer)
 
 
 
