@@ -7,7 +7,8 @@ the GIL.  Measured on the level-3 sponge at 512 (64 bricks, 2 cores), sharpening
 and then simplifying every brick: 12.2 s one after the other, 10.7 s on two
 threads, 8.0 s in two processes (the simplifier's own CPU: 7.3 s alone, 9.8 s on a
 thread beside the sharpening, 7.9 s in a process).  The whole `--sharp --tolerance`
-command: 8% faster, median of six interleaved pairs (README).
+command gains less and not every time: faster in 10 of 14 interleaved pairs, median
+0.95x (README, benchmarks/bench_flags.py).
 
 The child is a fresh interpreter on a socket pair (sdfmesh/child.py says why).  It
 runs simplify.simplify, a pure function of its arrays, so the answer is the same bits
