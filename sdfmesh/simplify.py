@@ -53,6 +53,12 @@ import numpy as np
 # folding over.
 MIN_NORMAL_DOT = 0.5
 
+# A new face folds back onto its neighbour when their normals' dot is below this
+# (within about 8 degrees of back to back) and the neighbour lies on its plane to
+# within FOLD_NOISE float32 roundings of the largest coordinate: see _folds.
+FOLD_DOT = -0.99
+FOLD_NOISE = 64
+
 
 @dataclass
 class Simplified:
@@ -1109,7 +1115,8 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
 
     Returns (faces, their error bounds, faces of regions that failed), a failed
     region being one whose new triangles cannot all be made to face its way or
-    do not number what a disk with its holes needs.
+    do not number what a disk with its holes needs, or that break the output's
+    edges or fold back (_unsound_regions).
     """
     keep = ~regions.merged[regions.label]
     region_error = regions.in_error + 2.0 * np.maximum(regions.deviation, 0.0) + chain_dev
@@ -1133,14 +1140,14 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     kept_faces = tris[keep]
     faces = np.concatenate([kept_faces, loops.vertex[rows]])
     error = np.concatenate([face_error[keep], region_error[loops.region[rows[:, 0]]]])
-    unsound = _unsound_regions(faces, len(kept_faces), loops.region[rows[:, 0]],
-                               topo.start[topo.open], topo.end_of(topo.open), len(verts), seams)
+    unsound = _unsound_regions(verts, faces, len(kept_faces), loops.region[rows[:, 0]],
+                               topo.start[topo.open], topo.end_of(topo.open), seams)
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
     return faces, error, np.empty(0, np.int64)
 
 
-def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices, seams):
+def _unsound_regions(verts, faces, n_kept, new_region, open_start, open_end, seams):
     """Regions whose new faces break the output's edges, however the argument failed.
 
     Every directed edge of the output must be used once, and have its reverse,
@@ -1148,15 +1155,17 @@ def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices
     vertices do).  A region whose boundary doubles back on itself (a needle
     that two regions on different planes both fill) would break that.
 
-    Nor may a new face lie back to back with another on the same three
-    vertices: a speck thinner than the tolerance (a flat tetrahedron) would
-    become such a pair, a closed part of no volume that manifold3d deletes.
+    Nor may a new face fold back flat onto a face beside it (_folds): a speck
+    thinner than the tolerance would become faces back to back, a part of no
+    volume; marching-cubes vertices on one grid plane are coplanar to the bit,
+    and manifold3d, which gives coplanar neighbours one normal, then swaps or
+    collapses the folded faces away.
     Nor may a new edge join two vertices on one face of a brick (seams) other
     than along the input's boundary: the neighbour across that face,
     simplified alone, may make the same edge, which four triangles would then
     share once the bricks are welded.
     """
-    n = np.int64(n_vertices)
+    n = np.int64(len(verts))
     start, end = faces.ravel().astype(np.int64), faces[:, [1, 2, 0]].ravel().astype(np.int64)
     key, order = _sort_with_order(start * n + end)
     bad = np.zeros(len(start), bool)
@@ -1165,11 +1174,8 @@ def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices
     reverse = end * n + start
     found = np.minimum(np.searchsorted(key, reverse), len(key) - 1)
     lonely = key[found] != reverse
-    twin_face = np.where(lonely, -1, order[found] // 3).reshape(-1, 3)
-    back_to_back = ((twin_face[:, 0] >= 0) & (twin_face[:, 0] == twin_face[:, 1])
-                    & (twin_face[:, 1] == twin_face[:, 2]))
-    back_to_back[:n_kept] = False  # (an input's own pair is not a region's doing)
-    bad.reshape(-1, 3)[back_to_back] = True
+    twin = np.where(lonely, -1, order[found])
+    bad[3 * n_kept:] |= _folds(verts, faces, n_kept, twin[3 * n_kept:])
     boundary = np.sort(open_start * n + open_end)
 
     def on_input_boundary(rows):  # are these half-edges ones the input leaves open?
@@ -1192,9 +1198,38 @@ def _unsound_regions(faces, n_kept, new_region, open_start, open_end, n_vertices
     bad_face = bad_face[bad_face >= n_kept] - n_kept
     if bad_face.size:
         return np.unique(new_region[bad_face])
-    at = np.zeros(n_vertices, bool)
+    at = np.zeros(len(verts), bool)
     at[start[bad]] = at[end[bad]] = True
     return np.unique(new_region[at[faces[n_kept:]].any(axis=1)])
+
+
+def _folds(verts, faces, n_kept, twin):
+    """Per half-edge of the new faces (those after the first n_kept; twin: the
+    half-edge across each, -1 for none), whether the face across folds back onto
+    its face: normals opposite within FOLD_DOT and its far corner on the face's
+    plane, to within FOLD_NOISE float32 roundings of the largest coordinate.
+
+    A face that thin itself (three points on one line, rounded) has no normal to
+    speak of and folds nothing.
+    """
+    noise = FOLD_NOISE * np.finfo(np.float32).eps * float(np.abs(verts).max(initial=1.0))
+    new = np.arange(n_kept, len(faces))
+    across = np.where(twin >= 0, twin // 3, 0)
+    which = np.union1d(new, across[twin >= 0])
+    normal = np.zeros((len(faces), 3))
+    corners = verts[faces[which]]
+    edges = corners[:, [1, 2, 0]] - corners
+    cross = np.cross(edges[:, 0], -edges[:, 2])
+    length = np.linalg.norm(cross, axis=1)
+    longest = np.sqrt(np.einsum("fkc,fkc->fk", edges, edges).max(axis=1))
+    thick = length > noise * longest  # its height, length / longest, above the rounding
+    normal[which] = np.where(thick, 1.0 / np.where(thick, length, 1.0), 0.0)[:, None] * cross
+    own = np.repeat(normal[new], 3, axis=0)
+    opposite = np.einsum("ij,ij->i", own, normal[across]) < FOLD_DOT
+    far = faces.ravel()[3 * across + (np.maximum(twin, 0) % 3 + 2) % 3]  # across, off the edge
+    base = np.repeat(faces[n_kept:, 0], 3)
+    height = np.abs(np.einsum("ij,ij->i", own, verts[far] - verts[base]))
+    return (twin >= 0) & opposite & (height <= noise)
 
 
 def _project(points, normals):

@@ -366,18 +366,37 @@ def test_faces_that_used_up_their_tolerance_merge_only_where_exactly_flat():
 
 # -- refusals -------------------------------------------------------------------
 
-def test_a_speck_thinner_than_the_tolerance_keeps_its_volume():
-    """A flat tetrahedron's three upper faces are one plane within the tolerance; merged,
-    they would lie back to back with its base: a closed part of no volume (manifold3d
-    deletes it)."""
+def _flat_tetrahedron():
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 1e-4]], float)
-    faces = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    return verts, np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+
+
+def _flat_octahedron(equator, tip=1e-3):
+    """Four equator vertices on z = 0 and two tips: the speck around one sample."""
+    verts = np.array([*equator, [0, 0, tip], [0, 0, -tip]], float)
+    faces = [[i, (i + 1) % 4, 4] for i in range(4)] + [[(i + 1) % 4, i, 5] for i in range(4)]
+    return verts, np.array(faces)
+
+
+@pytest.mark.parametrize("speck", [
+    # Its three upper faces are one plane within the tolerance; merged, they would
+    # lie back to back with its base.
+    _flat_tetrahedron(),
+    # Each half a plane within the tolerance: the two squares, triangulated, would be a
+    # tetrahedron on one plane (every edge folded), which manifold3d swaps away.
+    _flat_octahedron([[1, 0, 0], [0, 0.9, 0], [-1.1, 0, 0], [0, -1, 0]]),
+    _flat_octahedron([[1, 0.05, 0], [0, 1, 0], [-1, 0, 0], [0.1, -1, 0]]),
+], ids=["tetrahedron", "octahedron", "skew octahedron"])
+def test_a_speck_thinner_than_the_tolerance_keeps_its_volume(speck):
+    """A closed part thinner than the tolerance must not become one of no volume
+    (faces back to back or folded onto each other): manifold3d would delete it."""
+    verts, faces = speck
+    before = check_mesh(verts, faces, use_manifold3d=False).volume
     out = simplify(verts, faces, 1e-2)
-    triples = {tuple(sorted(f)) for f in out.faces.tolist()}
-    assert len(triples) == len(out.faces)
     check = check_mesh(out.vertices, out.faces, use_manifold3d=True)
-    assert check.manifold and check.components == 1
-    assert check.volume == pytest.approx(1e-4 / 6)
+    assert check.manifold and check.components == 1 and not check.problems
+    assert check.manifold3d_triangles == len(out.faces)
+    assert check.volume == pytest.approx(before)
 
 
 def test_refuses_non_manifold_and_malformed_input():

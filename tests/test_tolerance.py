@@ -48,13 +48,15 @@ def test_flat_sponge_collapses_and_keeps_its_genus():
     ("menger.toml", 40), ("sierpinski.toml", 48), ("part.toml", 56), ("rock.toml", 40),
     ("mandelbulb.toml", 40),
     ("mandelbulb.toml", 48),  # bricks' new edges along a shared seam: four triangles on one edge
+    ("mandelbulb.toml", 64),  # specks around one sample flattened: manifold3d deleted them
 ])
 def test_every_example_keeps_its_topology_and_the_bound(example, resolution):
     scene = load_scene(f"examples/{example}")
     plain = mesh_scene(scene, resolution=resolution)
     result = mesh_scene(scene, resolution=resolution, tolerance="0.25vox", brick=16)
-    independent = check_mesh(result.vertices, result.faces, use_manifold3d=False)
+    independent = check_mesh(result.vertices, result.faces, use_manifold3d=True)
     assert independent.manifold and not independent.problems
+    assert independent.manifold3d_triangles == len(result.faces)
     assert (independent.genus, independent.components) == (plain.check.genus, plain.check.components)
     assert len(result.faces) <= len(plain.faces)
     # Within the tolerance of the meshed surface, both ways, measured here by brute force
