@@ -82,6 +82,20 @@ def test_the_report_carries_the_distance_after_simplifying(tmp_path):
     assert r["tolerance"] == pytest.approx(0.25 * r["voxel_size"])
 
 
+def test_the_mandelbulb_simplified_is_written_and_its_distance_called_an_estimate(tmp_path,
+                                                                                 capsys):
+    """The command writes the simplified Mandelbulb (manifold3d keeps every triangle) and
+    does not call |f| / L a distance: the scene's distance is only an estimate."""
+    out, report = tmp_path / "m.glb", tmp_path / "r.json"
+    code = main(["mesh", "examples/mandelbulb.toml", "-o", str(out), "--resolution", "64",
+                 "--tolerance", "0.25vox", "--report", str(report)])
+    assert code == 0 and out.exists()
+    r = json.loads(report.read_text())
+    assert r["manifold3d_triangles"] == r["triangles"] == r["simplified"]["triangles_after"]
+    assert r["simplified"]["meshed_surface_to_mesh_voxels"] <= 0.25
+    assert "the scene's distance is an estimate" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("text, expected", [("0.01", 0.01), ("0.5vox", 0.5 * 0.02), (" 2 vox", 0.04)])
 def test_tolerance_in_scene_units_or_voxels(text, expected):
     assert parse_tolerance(text, 0.02) == pytest.approx(expected)

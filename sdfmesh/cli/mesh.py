@@ -102,15 +102,25 @@ def run(args) -> int:
     if not args.quiet:
         r = result.report
         state = "closed manifold" if check.manifold else "NOT a closed manifold: " + "; ".join(check.problems)
-        simplified = r.get("simplified")
-        smaller = (f" (simplified from {simplified['triangles_before']:,}, measured within "
-                   f"{simplified['hausdorff_to_sdf_voxels']:.3g} voxel of the surface)"
-                   if simplified and "hausdorff_to_sdf_voxels" in simplified else "")
+        smaller = _simplified_note(r)
         print(f"wrote {out}: {check.triangles:,} triangles{smaller}, {state}, genus {check.genus}, "
               f"{check.components} component(s), volume {check.volume:.6g}, "
               f"{r['timings']['total']:.2f} s, peak memory {format_bytes(r['peak_memory_bytes'])}"
               + (f"; report {args.report}" if args.report else ""))
     return 0
+
+
+def _simplified_note(report: dict) -> str:
+    """How far the simplified mesh is from the surface, as measured (or "")."""
+    s = report.get("simplified")
+    if not s or "hausdorff_to_sdf_voxels" not in s:
+        return ""
+    if report.get("distance_kind") == "estimate":  # |f| / L is no distance there
+        return (f" (simplified from {s['triangles_before']:,}; the meshed surface lies within "
+                f"{s['meshed_surface_to_mesh_voxels']:.3g} voxel of it, |f| / L up to "
+                f"{s['mesh_to_sdf_voxels']:.3g} voxel: the scene's distance is an estimate)")
+    return (f" (simplified from {s['triangles_before']:,}, measured within "
+            f"{s['hausdorff_to_sdf_voxels']:.3g} voxel of the surface)")
 
 
 def _streamed_output(client, out, args):
