@@ -47,8 +47,11 @@ class SimplifierProcess:
         self._conn = self._process = None
         self.fell_back = False  # the child could not start or died: simplified here since
         self.peak_bytes = 0  # the child's peak resident memory, known once it has ended
+        self._shared = None
         try:
-            self._process, self._conn = child.start("sdfmesh.simplify_worker", "serve")
+            self._shared = child.SharedArrays()
+            self._process, self._conn = child.start("sdfmesh.simplify_worker", "serve",
+                                                    extra_fds=(self._shared.fd,))
         except OSError:
             self.fell_back = True
 
@@ -56,18 +59,29 @@ class SimplifierProcess:
         with self._lock:
             if not self.fell_back:
                 try:
-                    self._conn.send((vertices, faces, tolerance, locked, seams))
-                    ok, answer = self._conn.recv()
+                    answer = self._ask(vertices, faces, tolerance, locked, seams)
                 except (EOFError, OSError):  # the child died (out of memory, killed)
                     self.fell_back = True
                     self._stop()
                 else:
-                    if not ok:
-                        raise answer  # simplify's own error, as it would be raised here
                     return answer
         from .simplify import simplify
 
         return simplify(vertices, faces, tolerance, locked=locked, seams=seams)
+
+    def _ask(self, vertices, faces, tolerance, locked, seams):
+        """The arrays go through the shared file, the rest as a message."""
+        from .simplify import Simplified
+
+        arrays = [vertices, faces, locked] + ([] if seams is None else [seams])
+        header, end = self._shared.put(arrays)
+        self._conn.send((header, end, float(tolerance)))
+        ok, answer = self._conn.recv()
+        if not ok:
+            raise answer  # simplify's own error, as it would be raised here
+        out_header, info = answer
+        vertices, faces, source, error = (a.copy() for a in self._shared.get(out_header))
+        return Simplified(vertices, faces, source, error, info)
 
     def close(self):
         """Let the child go (it reports its peak memory as it leaves)."""
@@ -89,6 +103,9 @@ class SimplifierProcess:
             self._process.wait()
         self._conn.close()
         self._process = None
+        if self._shared is not None:
+            self._shared.close()
+            self._shared = None
 
     def __enter__(self):
         return self
@@ -97,16 +114,24 @@ class SimplifierProcess:
         self.close()
 
 
-def serve(fd: int):
-    """The child's loop: one brick a message; None to stop, answered by its peak memory."""
+def serve(fd: int, shared_fd: int):
+    """The child's loop: one brick a message, its arrays in the shared file (the answer's
+    after them); None to stop, answered by its peak memory."""
     from .memory import peak_memory_bytes
     from .simplify import simplify
 
+    shared = child.SharedArrays(shared_fd)
+
     def answer(job):
-        vertices, faces, tolerance, locked, seams = job
+        header, end, tolerance = job
+        vertices, faces, locked, *seams = shared.get(header)
         try:
-            return True, simplify(vertices, faces, tolerance, locked=locked, seams=seams)
+            out = simplify(vertices, faces, tolerance, locked=locked,
+                           seams=seams[0] if seams else None)
         except Exception as e:  # noqa: BLE001  (sent back and raised there)
             return False, e
+        out_header, _ = shared.put([out.vertices, out.faces, out.source_vertex, out.face_error],
+                                   start=end)
+        return True, (out_header, out.info)
 
     child.serve(fd, answer, farewell=peak_memory_bytes)

@@ -40,6 +40,40 @@ def test_the_child_gives_the_same_bits_as_this_process(open_piece):
     assert child.peak_bytes > 10 * 2 ** 20  # it reported its memory as it left
 
 
+def test_seams_reach_the_child(open_piece):
+    verts, faces, seam = open_piece
+    # The sponge's outer face x = 0 called a brick face: no new edge across it.
+    seams = np.where(verts[:, 0] == verts[:, 0].min(), np.uint8(1), np.uint8(0))
+    here = simplify(verts, faces, 1e-3, locked=seam, seams=seams)
+    assert len(here.faces) > len(simplify(verts, faces, 1e-3, locked=seam).faces)  # it mattered
+    with SimplifierProcess() as child:
+        assert_same(child.simplify(verts, faces, 1e-3, seam, seams), here)
+
+
+def test_shared_arrays_keep_every_bit_dtype_and_shape():
+    """What one side puts, the other gets (a second mapping of the same file), as the
+    file grows and with empty arrays among them."""
+    import os
+
+    from sdfmesh.child import SharedArrays
+
+    here = SharedArrays()
+    there = SharedArrays(os.dup(here.fd))
+    rng = np.random.default_rng(0)
+    for size in (3, 100_000, 10):  # grows, then fits in what is there
+        arrays = [rng.random((size, 3)).astype(np.float32), rng.integers(0, 9, (size, 3)),
+                  np.zeros(0, np.uint8), rng.random(size) < 0.5]
+        header, end = here.put(arrays)
+        got = there.get(header)
+        assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(arrays, got))
+        answer = [got[0][::-1].copy()]
+        back = here.get(there.put(answer, start=end)[0])  # after the question, as the child does
+        assert np.array_equal(back[0], arrays[0][::-1])
+        assert np.array_equal(there.get(header)[1], arrays[1])  # the question is still there
+    here.close()
+    there.close()
+
+
 def test_the_childs_errors_are_raised_here(open_piece):
     verts, faces, seam = open_piece
     with SimplifierProcess() as child:
