@@ -390,11 +390,14 @@ def _tangent_face_points(edges: _HalfEdges, local, normals, order, cells, signs,
     # changes side); farther than a voxel out, the tangents belong to something else.
     ok &= np.all((y > -1) & (y < 2), axis=1)
     y = np.clip(y, INSIDE, 1 - INSIDE)
-    ok &= ~_ambiguous(signs, face_node, d)
-    across = edges.cell.copy()
-    across[rows, d] += 2 * edges.side - 1
     ok &= single[edges.slot]
-    ok &= _single_across(across, cells, signs, single, ids)
+    # The two tests that read the samples, on the rows still in the running only.
+    rest = np.flatnonzero(ok)
+    ok[rest] = ~_ambiguous(signs, face_node[rest], d[rest])
+    rest = rest[ok[rest]]
+    across = edges.cell[rest].copy()
+    across[np.arange(len(rest)), d[rest]] += 2 * edges.side[rest] - 1
+    ok[rest] = _single_across(across, cells, signs, single, ids)
     if not ok.any():
         return none
     samples = cells + 1
