@@ -3,7 +3,9 @@ simplifier each get a process of their own.
 
 The child is a fresh interpreter (`python -c ...`), not a multiprocessing child:
 forking a process that runs OpenCL threads is unsafe, and "spawn" would re-run the
-caller's main script.  Messages are pickled objects (multiprocessing's Connection);
+caller's main script.  It imports this very sdfmesh (its folder first on sys.path,
+and `-P`: not the working directory's, which may hold another checkout).  Messages
+are pickled objects (multiprocessing's Connection);
 None asks the child to leave.  Large arrays can travel beside the messages in a
 file both processes map (SharedArrays): a pickled brick crossed the socket in
 20-40 ms, several copies and many small writes, against a few ms for one copy in.
@@ -17,8 +19,11 @@ import socket
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder that holds this sdfmesh
 
 
 def start(module: str, function: str, extra_fds=(), **popen) -> tuple[subprocess.Popen, object]:
@@ -30,8 +35,9 @@ def start(module: str, function: str, extra_fds=(), **popen) -> tuple[subprocess
     mine, theirs = socket.socketpair()
     try:
         fds = (theirs.fileno(), *extra_fds)
-        code = f"from {module} import {function}; {function}({', '.join(map(str, fds))})"
-        process = subprocess.Popen([sys.executable, "-c", code], pass_fds=fds, **popen)
+        code = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); "
+                f"from {module} import {function}; {function}({', '.join(map(str, fds))})")
+        process = subprocess.Popen([sys.executable, "-P", "-c", code], pass_fds=fds, **popen)
     except BaseException:
         mine.close()
         raise

@@ -74,6 +74,20 @@ def test_shared_arrays_keep_every_bit_dtype_and_shape():
     there.close()
 
 
+def test_the_child_imports_this_sdfmesh_not_the_working_directorys(open_piece, tmp_path,
+                                                                     monkeypatch):
+    """Run from a folder that holds another `sdfmesh` (a checkout, say), the child still
+    runs this one: it does not fall back to simplifying here."""
+    fake = tmp_path / "sdfmesh"
+    fake.mkdir()
+    (fake / "__init__.py").write_text("raise ImportError('the wrong sdfmesh')\n")
+    monkeypatch.chdir(tmp_path)
+    with SimplifierProcess() as child:
+        assert_same(child.simplify(*open_piece[:2], 1e-3, open_piece[2]),
+                    simplify(*open_piece[:2], 1e-3, locked=open_piece[2]))
+        assert not child.fell_back
+
+
 def test_the_childs_errors_are_raised_here(open_piece):
     verts, faces, seam = open_piece
     with SimplifierProcess() as child:
