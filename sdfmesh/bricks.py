@@ -399,13 +399,16 @@ def _seam_faces(plan: BrickPlan, piece: BrickMesh) -> np.ndarray:
     """Which faces of its brick (bits 2 d + side) each seam vertex lies on (0 elsewhere).
     Seam vertices lie in the face planes exactly (grid edges and face points there)."""
     grid = plan.grid
-    g = (piece.verts.astype(np.float64) - grid.origin) / grid.h - plan.start(piece.index)
+    rows = np.flatnonzero(piece.on_seam)  # (a few per cent of the vertices)
+    g = (piece.verts[rows].astype(np.float64) - grid.origin) / grid.h - plan.start(piece.index)
     cells = plan.samples(piece.index) - 1
-    mask = np.zeros(len(g), np.uint8)
+    bits = np.zeros(len(rows), np.uint8)
     for d in range(3):
-        mask |= (np.abs(g[:, d]) < 1e-3).astype(np.uint8) << (2 * d)
-        mask |= (np.abs(g[:, d] - cells[d]) < 1e-3).astype(np.uint8) << (2 * d + 1)
-    return np.where(piece.on_seam, mask, 0).astype(np.uint8)
+        bits |= (np.abs(g[:, d]) < 1e-3).astype(np.uint8) << (2 * d)
+        bits |= (np.abs(g[:, d] - cells[d]) < 1e-3).astype(np.uint8) << (2 * d + 1)
+    mask = np.zeros(len(piece.verts), np.uint8)
+    mask[rows] = bits
+    return mask
 
 
 def _scene_units(grid, start, local) -> np.ndarray:
