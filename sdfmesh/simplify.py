@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .geometry import triangle_cross
+
 # Two faces are only joined when their normals agree this well; the region's
 # plane fit (below) is what bounds the error, this only keeps regions from
 # folding over.
@@ -1222,7 +1224,7 @@ def _folds(verts, faces, n_kept, twin):
     normal = np.zeros((len(faces), 3))
     corners = verts[faces[which]]
     edges = corners[:, [1, 2, 0]] - corners
-    cross = np.cross(edges[:, 0], -edges[:, 2])
+    cross = triangle_cross(corners[:, 0], corners[:, 1], corners[:, 2])
     length = np.linalg.norm(cross, axis=1)
     longest = np.sqrt(np.einsum("fkc,fkc->fk", edges, edges).max(axis=1))
     thick = length > noise * longest  # its height, length / longest, above the rounding
