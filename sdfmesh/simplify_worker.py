@@ -54,6 +54,9 @@ class SimplifierProcess:
                                                     extra_fds=(self._shared.fd,))
         except OSError:
             self.fell_back = True
+            if self._shared is not None:  # (no child to share it with)
+                self._shared.close()
+                self._shared = None
 
     def simplify(self, vertices, faces, tolerance: float, locked, seams=None):
         with self._lock:

@@ -88,6 +88,31 @@ def test_the_child_imports_this_sdfmesh_not_the_working_directorys(open_piece, t
         assert not child.fell_back
 
 
+def test_a_child_that_cannot_start_leaves_no_shared_file_open(open_piece, monkeypatch):
+    import os
+
+    from sdfmesh import child as child_module
+
+    opened = []
+    make = child_module.SharedArrays
+
+    def shared():
+        opened.append(make())
+        return opened[-1]
+
+    def refuse(*args, **kwargs):
+        raise OSError("no processes left")
+
+    monkeypatch.setattr(child_module, "SharedArrays", shared)
+    monkeypatch.setattr(child_module, "start", refuse)
+    process = SimplifierProcess()
+    assert process.fell_back
+    with pytest.raises(OSError):
+        os.fstat(opened[0].fd)  # closed
+    assert_same(process.simplify(*open_piece[:2], 1e-3, open_piece[2]),
+                simplify(*open_piece[:2], 1e-3, locked=open_piece[2]))
+
+
 def test_the_childs_errors_are_raised_here(open_piece):
     verts, faces, seam = open_piece
     with SimplifierProcess() as child:
