@@ -5,10 +5,10 @@ The child is a fresh interpreter (`python -c ...`), not a multiprocessing child:
 forking a process that runs OpenCL threads is unsafe, and "spawn" would re-run the
 caller's main script.  It imports this very sdfmesh (its folder first on sys.path,
 and `-P`: not the working directory's, which may hold another checkout).  Messages
-are pickled objects (multiprocessing's Connection);
-None asks the child to leave.  Large arrays can travel beside the messages in a
-file both processes map (SharedArrays): a pickled brick crossed the socket in
-20-40 ms, several copies and many small writes, against a few ms for one copy in.
+are pickled objects (multiprocessing's Connection); None asks the child to leave.
+Large arrays can travel beside the messages in a file both processes map
+(SharedArrays): a pickled brick crossed the socket in 20-40 ms, several copies and
+many small writes, against a few ms for one copy in.
 """
 
 from __future__ import annotations
