@@ -357,7 +357,11 @@ def _simplify_whole(verts, faces, streamed, tolerance):
     simplify too), within the same tolerance: every face carries its bound."""
     from .simplify import simplify
 
-    out = simplify(verts, faces, tolerance, face_error=streamed.face_error)
+    focus = None
+    if streamed.seam_vertices is not None:  # only the seams' regions can gain
+        focus = np.zeros(len(verts), bool)
+        focus[streamed.seam_vertices] = True
+    out = simplify(verts, faces, tolerance, face_error=streamed.face_error, focus=focus)
     top = streamed.topology
     info = {"triangles_before": int(streamed.triangles_meshed), "triangles_bricks": int(len(faces)),
             "triangles_after": int(len(out.faces)), "error_bound": out.info["error_bound"],

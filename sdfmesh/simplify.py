@@ -61,6 +61,21 @@ MIN_NORMAL_DOT = 0.5
 FOLD_DOT = -0.99
 FOLD_NOISE = 64
 
+# The normal spread of the caps a curved region is first split into, over
+# sqrt(tolerance / extent) (see _normal_bin_size), and how many times caps still too
+# curved are split again with half of it (_Regions.split_curved).  Measured on a
+# sphere at 256 cells, 0.25 voxel, whole pipeline (bricks, then the seams): spread 2
+# with 4 rounds 134,110 triangles from 598,472; starting from 1 radian and halving 8
+# times gave more on its bricks (156,180 against 141,240).
+CAP_SPREAD = 2.0
+SPLIT_ROUNDS = 4
+
+# Regions whose polygons go to the ear clipper in one call (_triangulate_batches).
+BATCH_REGIONS = 256
+# A fan is cut only where every corner turns by at least this (radians): a point on a
+# straight side would give the fan a triangle of three points on one line.
+CONVEX_TURN = 1e-6
+
 
 @dataclass
 class Simplified:
@@ -92,7 +107,7 @@ FLAT_SHARE = 0.1
 
 def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
              curved: bool = False, flat_tolerance: float | None = None,
-             seams=None) -> Simplified:
+             seams=None, focus=None) -> Simplified:
     """Simplify a closed (or locked-boundary) oriented manifold mesh within `tolerance`.
 
     vertices (V, 3) float, faces (F, 3) int, counter-clockwise seen from outside.
@@ -102,6 +117,9 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
     seams (V,) int: for a brick, which of its faces (bits) each locked vertex lies
         on; no new edge joins two vertices on one face (the neighbour across it,
         simplified alone, could make the same edge: four triangles on it).
+    focus (V,) bool: merge only regions with a face at one of these vertices (the
+        whole mesh's pass after its bricks': only regions at the seams, which the
+        bricks kept, can gain; the others were merged, or set aside, already).
     face_error (F,) float: the distance bound each input face already carries
         (from an earlier pass); the output's bound includes it.
     curved: after merging flat regions, let manifold3d's simplifier (edge
@@ -116,8 +134,8 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
         tolerance when curved is False and nothing later will use the rest.
         Use the same value for every pass of a brick-then-whole pipeline.
     """
-    verts, tris, locked, face_error, seams = _check_arguments(vertices, faces, tolerance,
-                                                               locked, face_error, seams)
+    verts, tris, locked, face_error, seams, focus = _check_arguments(
+        vertices, faces, tolerance, locked, face_error, seams, focus)
     if flat_tolerance is None:
         flat_tolerance = tolerance * (FLAT_SHARE if curved else 1.0)
     # Work on the vertices the faces use (a brick's faces may index a whole
@@ -131,7 +149,9 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
         renumber = np.cumsum(used) - 1
         verts, tris, locked = verts[source], np.take(renumber, tris), locked[source]
         seams = None if seams is None else seams[source]
-    flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error, seams)
+        focus = None if focus is None else focus[source]
+    flat = _merge_flat(verts, tris, min(flat_tolerance, tolerance), locked, face_error, seams,
+                       focus)
     if source is not None:
         flat.faces = np.take(source, flat.faces)
     out = _compact(vertices, flat.faces, flat.face_error)
@@ -144,7 +164,8 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
     return out
 
 
-def _merge_flat(verts, tris, tolerance, locked, face_error, seams=None) -> "_PassResult":
+def _merge_flat(verts, tris, tolerance, locked, face_error, seams=None,
+                focus=None) -> "_PassResult":
     """The flat-region pass, repeated until no region it tries turns out unsuitable.
 
     Everything that does not depend on which faces are set aside (topology,
@@ -165,7 +186,7 @@ def _merge_flat(verts, tris, tolerance, locked, face_error, seams=None) -> "_Pas
     while True:  # each failed attempt keeps more faces as they are, so this ends
         attempt += 1
         result = _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol,
-                             locked, face_error, keep_faces, seams)
+                             locked, face_error, keep_faces, seams, focus)
         if not result.failed_faces.size:
             break
         if keep_faces[result.failed_faces].all():
@@ -254,7 +275,7 @@ def _euler_and_parts(faces, n_vertices):
     return len(used) - len(a) // 2 + len(faces), int(parts)
 
 
-def _check_arguments(vertices, faces, tolerance, locked, face_error, seams=None):
+def _check_arguments(vertices, faces, tolerance, locked, face_error, seams=None, focus=None):
     verts = np.asarray(vertices, dtype=np.float64)
     tris = np.asarray(faces)
     if verts.ndim != 2 or verts.shape[1] != 3:
@@ -280,7 +301,11 @@ def _check_arguments(vertices, faces, tolerance, locked, face_error, seams=None)
         if seams.shape != (len(verts),) or not np.issubdtype(seams.dtype, np.integer):
             raise ValueError(f"seams must be integers of shape ({len(verts)},), got "
                              f"{seams.dtype} {seams.shape}")
-    return verts, tris, locked, face_error, seams
+    if focus is not None:
+        focus = np.asarray(focus, dtype=bool)
+        if focus.shape != (len(verts),):
+            raise ValueError(f"focus must have shape ({len(verts)},), got {focus.shape}")
+    return verts, tris, locked, face_error, seams, focus
 
 
 # Faces (or pairs) per block where a chain of per-face arithmetic runs block
@@ -643,7 +668,7 @@ class _PassResult:
 
 
 def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, locked,
-                face_error, keep_faces, seams=None) -> _PassResult:
+                face_error, keep_faces, seams=None, focus=None) -> _PassResult:
     """One attempt: regions, their boundary chains, dropped vertices, new triangles.
 
     Faces that make a region unsuitable (too far from its plane, or where its
@@ -651,6 +676,9 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     formed again.
     """
     regions = _Regions(joinable, geometry, tolerance - chain_tol, face_error, keep_faces)
+    regions.split_curved(_normal_bin_size(tolerance, geometry))
+    if focus is not None:
+        regions.set_aside_unfocused(focus[tris].any(axis=1))
     for _ in range(len(tris) + 1):  # each round sets at least one more face aside
         if regions.bad_faces.size:
             regions.set_aside(regions.bad_faces)
@@ -676,6 +704,19 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
             "dropped_chain_vertices": int(np.count_nonzero(boundary.chain_vertex & ~kept)),
             "error_bound": float(new_error.max(initial=0.0))}
     return _PassResult(new_faces, new_error, np.empty(0, np.int64), info)
+
+
+def _normal_bin_size(tolerance, geometry):
+    """The normal spread of the caps a curved region is first split into
+    (_Regions.split_curved, which halves it for caps still too curved).
+
+    A cap of spread theta on a surface of radius R is about R theta across and
+    R theta^2 / 8 from its plane; R is often about the mesh's extent D, so theta =
+    CAP_SPREAD sqrt(tolerance / D) starts the caps near the budget.  A brick's
+    extent is smaller than the surface's radius can be, hence the halving rounds.
+    """
+    extent = float(np.linalg.norm(np.ptp(geometry.columns, axis=1))) if geometry.columns.size else 0.0
+    return CAP_SPREAD * np.sqrt(tolerance / extent) if extent > 0 else 1.0
 
 
 def _components(graph):
@@ -709,6 +750,7 @@ class _Regions:
             graph = np.where(keep_faces[graph] | keep_faces[own], own, graph)
         self._joins, self._geometry, self._face_error = joins, geometry, face_error
         self._budget, self._keep = budget, keep_faces
+        self._split = None  # faces of the regions split_curved split
         self.count, self.label = _components(graph)
         (self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset,
          self._high, self._low, self._face_dot) = _fit_planes(self.label, self.count, geometry,
@@ -719,9 +761,17 @@ class _Regions:
     def merged(self):
         return self.size >= 2  # per region: a single face keeps itself
 
+    def _bad_regions(self):
+        """Merged regions too far from their plane for the budget, or turned."""
+        return self.merged & ((self.in_error + 2.0 * self.deviation > self._budget) | self.turned)
+
+    def _curved_regions(self):
+        """Merged regions too far from their plane for the budget by their shape alone
+        (not by the error their faces carry: setting those faces aside is what helps)."""
+        return self.merged & (2.0 * self.deviation > self._budget)
+
     def _find_bad(self):
-        bad_region = self.merged & ((self.in_error + 2.0 * self.deviation > self._budget)
-                                    | self.turned)
+        bad_region = self._bad_regions()
         self.bad_faces = np.empty(0, np.int64)
         if bad_region.any():
             # Its faces that break the budget alone (too far from the plane, or
@@ -738,12 +788,14 @@ class _Regions:
 
     def pairs_apart(self, topo):
         """The pairs (indices into topo.pair_*) whose faces lie in different
-        regions, ascending.  Only pairs not joined, or at a kept face, can."""
+        regions, ascending.  Only pairs not joined can, ..."""
         pairs = self._joins.apart
-        if self._keep.any():
-            kept = self._keep
-            at_kept = np.flatnonzero(kept[topo.pair_face_a] | kept[topo.pair_face_b])
-            pairs = np.union1d(pairs, at_kept)
+        # ... and pairs at a kept face, or in a region split by normals (joined pairs
+        # there may now lie in two caps).
+        loose = self._keep if self._split is None else self._keep | self._split
+        if loose.any():
+            at_loose = np.flatnonzero(loose[topo.pair_face_a] | loose[topo.pair_face_b])
+            pairs = np.union1d(pairs, at_loose)
         label = self.label
         return pairs[label[topo.pair_face_a[pairs]] != label[topo.pair_face_b[pairs]]]
 
@@ -759,14 +811,58 @@ class _Regions:
         if keep_faces[faces].all():
             raise RuntimeError("simplify: a face to set aside already was (a bug)")
         keep_faces[faces] = True
+        self._form_again(self.label[faces])
+
+    def set_aside_unfocused(self, touches):
+        """Set aside the merged regions none of whose faces touches (per face)."""
+        near = np.zeros(self.count, bool)
+        near[self.label[touches]] = True
+        far = np.flatnonzero(self.merged[self.label] & ~near[self.label])
+        if far.size:
+            self.set_aside(far)
+
+    def split_curved(self, theta: float):
+        """Split the regions that are too curved for the budget (_curved_regions) by
+        their faces' normals (cubes of side theta in normal space), before any face
+        is set aside.
+
+        A curved surface's faces are each flat enough to join their neighbours, so
+        the whole surface becomes one region, far from any plane; its faces would
+        all be set aside, one ring after another.  Split by normal, it becomes
+        caps of at most theta's spread.  Caps still too far from their plane are
+        split again with half the spread, up to SPLIT_ROUNDS times (a cap's
+        distance from its plane goes with the square of its spread, so each
+        round divides it by about 4).  Regions flat enough (every flat one, and
+        those that are bad only by their faces' own error) are not touched.
+        """
+        split = np.zeros(len(self.label), bool)
+        for _ in range(SPLIT_ROUNDS):
+            bad = self._curved_regions()
+            if not bad.any():
+                break
+            bins = np.rint(self._geometry.normal / theta).astype(np.int64)
+            span = int(np.ceil(1.0 / theta)) + 1
+            self._normal_bin = ((bins[0] + span) * (2 * span + 1) + bins[1] + span) * (
+                2 * span + 1) + bins[2] + span
+            split |= bad[self.label]
+            self._split = split
+            self._form_again(np.flatnonzero(bad), split=True)
+            theta /= 2.0
+
+    def _form_again(self, regions, split=False):
+        """Form again the given regions from their faces not kept (split: joining
+        only faces of one normal bin)."""
+        keep_faces = self._keep
         affected = np.zeros(self.count, bool)
-        affected[self.label[faces]] = True
+        affected[regions] = True
         members = np.flatnonzero(affected[self.label])
         local = np.full(len(self.label), -1, np.int32)
         local[members] = np.arange(len(members))
         neighbour = self._joins.neighbour.reshape(-1, 3)[members]
         own = np.arange(len(members), dtype=np.int32)[:, None]
         use = (local[neighbour] >= 0) & ~keep_faces[neighbour] & ~keep_faces[members][:, None]
+        if split:
+            use &= self._normal_bin[neighbour] == self._normal_bin[members][:, None]
         graph = np.where(use, local[neighbour], own).ravel()
         count, label = _components(graph)
         fit = _fit_planes(label, count, self._geometry, self._face_error, members)
@@ -1122,6 +1218,12 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     region being one whose new triangles cannot all be made to face its way or
     do not number what a disk with its holes needs, or that break the output's
     edges or fold back (_unsound_regions).
+
+    The regions are first triangulated the fast way (_triangulate_fast); a region
+    whose fast triangles turn out unsound gets a second chance from the ear
+    clipper, alone (a fan or a batch can leave slivers along nearly straight
+    chains that fold where the ear clipper's triangles, cut for that polygon,
+    do not), before its faces are set aside.
     """
     keep = ~regions.merged[regions.label]
     region_error = regions.in_error + 2.0 * np.maximum(regions.deviation, 0.0) + chain_dev
@@ -1130,26 +1232,68 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     flat = _project(verts[loops.vertex], regions.normal[loops.region])
     starts = np.flatnonzero(np.r_[True, loops.region[1:] != loops.region[:-1]])
     ends = np.r_[starts[1:], len(loops.region)]
-    simple, simple_faces = _triangulate_small(loops, flat, starts, ends)
-    new_faces, failed = [simple_faces], []
-    for s, e in zip(starts[~simple], ends[~simple]):
-        triangles = _triangulate_polygon(flat[s:e], loops.loop[s:e])
-        if triangles is None:
-            failed.append(loops.region[s])
-        else:
-            new_faces.append(s + triangles)
-    failed = np.asarray(failed, np.int64)
+    polygon_region = loops.region[starts]
+    rows, owner, done, quick = _triangulate_fast(loops, flat, starts, ends)
+    rest = np.flatnonzero(~done)
+    rows, owner, failed = _triangulate_alone(loops, flat, starts, ends, rest, rows, owner)
     if failed.size:
-        return tris, face_error, np.flatnonzero(np.isin(regions.label, failed))
-    rows = np.concatenate(new_faces)  # rows of loops, three per new face
+        return tris, face_error, np.flatnonzero(np.isin(regions.label, polygon_region[failed]))
     kept_faces = tris[keep]
-    faces = np.concatenate([kept_faces, loops.vertex[rows]])
-    error = np.concatenate([face_error[keep], region_error[loops.region[rows[:, 0]]]])
-    unsound = _unsound_regions(verts, faces, len(kept_faces), loops.region[rows[:, 0]],
-                               topo.start[topo.open], topo.end_of(topo.open), seams)
+    open_start, open_end = topo.start[topo.open], topo.end_of(topo.open)
+    while True:
+        faces = np.concatenate([kept_faces, loops.vertex[rows]])
+        unsound = _unsound_regions(verts, faces, len(kept_faces), polygon_region[owner],
+                                   open_start, open_end, seams)
+        again = np.flatnonzero(quick & np.isin(polygon_region, unsound))
+        if not again.size:
+            break
+        quick[again] = False  # once only
+        drop = np.isin(owner, again)
+        rows, owner, failed = _triangulate_alone(loops, flat, starts, ends, again,
+                                                 rows[~drop], owner[~drop])
+        if failed.size:
+            unsound = polygon_region[failed]
+            break
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
+    error = np.concatenate([face_error[keep], region_error[polygon_region[owner]]])
     return faces, error, np.empty(0, np.int64)
+
+
+def _triangulate_fast(loops, flat, starts, ends):
+    """The polygons (starts[i]:ends[i] of loops, one per region) that the vectorised
+    triangulations take: triangles and quadrilaterals, strictly convex polygons, then
+    batches for the ear clipper.  Returns (rows of loops, three per new face), the
+    polygon each face is for, which polygons were done, and which of them a fan or a
+    batch did (those may be tried again alone)."""
+    n = len(starts)
+    simple, simple_faces = _triangulate_small(loops, flat, starts, ends)
+    todo = np.flatnonzero(~simple)
+    convex, convex_faces = _triangulate_convex(loops, flat, starts[todo], ends[todo])
+    todo_batch = todo[~convex]
+    batched, batch_faces = _triangulate_batches(loops, flat, starts[todo_batch], ends[todo_batch])
+    quick = np.zeros(n, bool)
+    quick[todo[convex]] = True
+    quick[todo_batch[batched]] = True
+    rows = np.concatenate([simple_faces, convex_faces, batch_faces]).astype(np.int64)
+    owner = np.searchsorted(starts, rows[:, 0], side="right") - 1
+    return rows, owner, simple | quick, quick
+
+
+def _triangulate_alone(loops, flat, starts, ends, polygons, rows, owner):
+    """The given polygons by the ear clipper, one call each, added to rows and owner
+    (as _triangulate_fast gives them); also the polygons it failed on."""
+    new_rows, new_owner, failed = [rows], [owner], []
+    for i in polygons:
+        s, e = starts[i], ends[i]
+        triangles = _triangulate_polygon(flat[s:e], loops.loop[s:e])
+        if triangles is None:
+            failed.append(i)
+        else:
+            new_rows.append(s + triangles)
+            new_owner.append(np.full(len(triangles), i))
+    return (np.concatenate(new_rows).astype(np.int64), np.concatenate(new_owner).astype(np.int64),
+            np.asarray(failed, np.int64))
 
 
 def _unsound_regions(verts, faces, n_kept, new_region, open_start, open_end, seams):
@@ -1277,6 +1421,112 @@ def _triangulate_small(loops, flat, starts, ends):
     done[np.flatnonzero(triangle)[t_ok]] = True
     done[np.flatnonzero(quad)[diag02 | diag13]] = True
     return done, np.concatenate([t[t_ok], split02, split13]).astype(np.int64)
+
+
+def _triangulate_convex(loops, flat, starts, ends):
+    """Regions bounded by one strictly convex polygon, all at once: a fan from its
+    sharpest corner, every triangle of it facing the region's way.
+
+    The caps of a curved surface (_Regions.split_curved) are mostly such polygons,
+    tens of thousands of them: one Python call each to the ear clipper took
+    longer than everything else.  Returns which of the given regions were done
+    and their faces (as rows of loops).
+    """
+    single = loops.loop[starts] == loops.loop[ends - 1]
+    size = ends - starts
+    done = np.zeros(len(starts), bool)
+    pick = np.flatnonzero(single & (size >= 3))
+    if not len(pick):
+        return done, np.zeros((0, 3), np.int64)
+    n = size[pick]
+    owner = np.repeat(np.arange(len(pick)), n)
+    row = starts[pick][owner] + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    first = starts[pick][owner]
+    following = first + (row - first + 1) % n[owner]
+    before = first + (row - first - 1) % n[owner]
+    a, b = flat[row] - flat[before], flat[following] - flat[row]
+    turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
+    # Every corner a turn to the left, winding once.
+    left = np.bincount(owner, turn >= CONVEX_TURN, minlength=len(pick)) == n
+    once = np.abs(np.bincount(owner, turn, minlength=len(pick)) - 2 * np.pi) < 1e-6
+    order = np.lexsort((-turn, owner))
+    apex = order[np.r_[0, np.cumsum(n)[:-1]]] - np.r_[0, np.cumsum(n)[:-1]]
+    ok = left & once
+    convex, apex = pick[ok], apex[ok]
+    done[convex] = True
+    n = size[convex]
+    owner = np.repeat(np.arange(len(convex)), n - 2)
+    j = 1 + np.arange(owner.size) - np.repeat(np.cumsum(n - 2) - (n - 2), n - 2)
+    s0, m, k = starts[convex][owner], n[owner], apex[owner]
+    faces = np.stack([s0 + k, s0 + (k + j) % m, s0 + (k + j + 1) % m], axis=1).astype(np.int64)
+    area = _doubled_area(flat[faces[:, 0]], flat[faces[:, 1]], flat[faces[:, 2]])
+    low = np.minimum.reduceat(flat[row], np.r_[0, np.cumsum(size[pick])[:-1]], axis=0)
+    high = np.maximum.reduceat(flat[row], np.r_[0, np.cumsum(size[pick])[:-1]], axis=0)
+    extent = (high - low).max(axis=1)[ok][owner]
+    flat_face = area <= 1e-12 * extent * extent  # as _triangulate_polygon's flat triangles
+    if flat_face.any():  # (nearly straight corners: the ear clipper decides)
+        bad = np.unique(owner[flat_face])
+        done[convex[bad]] = False
+        faces = faces[~np.isin(owner, bad)]
+    return done, faces
+
+
+def _triangulate_batches(loops, flat, starts, ends, per_call=BATCH_REGIONS):
+    """Many regions' polygons in one call of the ear clipper each, side by side.
+
+    Each region's loops are moved to a strip of their own (they do not overlap,
+    so the triangulator sees separate polygons) and per_call regions go in one
+    call.  A region is done if its triangles number what a disk with its holes
+    needs and none is flat; the others are left to _triangulate_polygon, one by
+    one.  Returns which regions were done and their faces (rows of loops).
+    """
+    import manifold3d
+
+    done = np.zeros(len(starts), bool)
+    faces = [np.zeros((0, 3), np.int64)]
+    # One loop each, counter-clockwise: the triangulator takes a clockwise loop for a
+    # hole and would bridge it to the next region's polygon.
+    single = loops.loop[starts] == loops.loop[ends - 1]
+    fit = np.flatnonzero(single & (_loop_areas(flat, starts, ends) > 0))
+    for group in range(0, len(fit), per_call):
+        at = fit[group:group + per_call]
+        s, e = starts[at], ends[at]
+        rows = np.concatenate([np.arange(a, b) for a, b in zip(s, e)])
+        owner = np.repeat(np.arange(len(s)), e - s)
+        low = np.minimum.reduceat(flat[rows], np.r_[0, np.cumsum(e - s)[:-1]], axis=0)
+        width = np.maximum.reduceat(flat[rows], np.r_[0, np.cumsum(e - s)[:-1]], axis=0) - low
+        gap = 0.5 * float(width.max(initial=0.0)) + 1.0
+        shift = np.cumsum(np.r_[0.0, width[:-1, 0] + gap])
+        placed = flat[rows] - low[owner] + np.stack([shift[owner], np.zeros(len(rows))], axis=1)
+        loop = loops.loop[rows]
+        cut = np.flatnonzero(np.r_[True, (loop[1:] != loop[:-1]) | (owner[1:] != owner[:-1])])
+        local = np.asarray(manifold3d.triangulate(np.split(placed, cut[1:])),
+                           dtype=np.int64).reshape(-1, 3)
+        tri_owner = owner[local[:, 0]]
+        whole = np.all(owner[local] == tri_owner[:, None], axis=1)
+        want = (e - s) - 2
+        got = np.bincount(tri_owner, minlength=len(s))
+        extent = width.max(axis=1)
+        area = _doubled_area(placed[local[:, 0]], placed[local[:, 1]], placed[local[:, 2]])
+        flat_tri = area <= 1e-12 * extent[tri_owner] ** 2
+        ok = (got == want) & (np.bincount(tri_owner, ~whole | flat_tri, minlength=len(s)) == 0)
+        done[at[ok]] = True
+        keep = ok[tri_owner]
+        faces.append(rows[local[keep]])
+    return done, np.concatenate(faces)
+
+
+def _loop_areas(flat, starts, ends):
+    """Twice the signed area of each polygon flat[start:end] (one loop each)."""
+    if not len(starts):
+        return np.zeros(0)
+    size = ends - starts
+    first = np.r_[0, np.cumsum(size)[:-1]]
+    rows = np.repeat(starts - first, size) + np.arange(size.sum())
+    nxt = rows + 1
+    nxt[first + size - 1] = starts
+    cross = flat[rows, 0] * flat[nxt, 1] - flat[nxt, 0] * flat[rows, 1]
+    return np.add.reduceat(cross, first)
 
 
 def _triangulate_polygon(flat, loop_ids):

@@ -55,6 +55,10 @@ class _SeamRegistry:
     def __init__(self):
         self.runs: list[tuple[np.ndarray, np.ndarray]] = []  # (sorted keys, ids), largest first
 
+    def ids(self) -> np.ndarray:
+        """Every seam vertex's global id."""
+        return np.concatenate([ids for _, ids in self.runs]) if self.runs else np.zeros(0, np.int64)
+
     def lookup(self, keys: np.ndarray) -> np.ndarray:
         """Global id of each key, or -1 when it has not been seen."""
         found = np.full(len(keys), -1, dtype=np.int64)
@@ -94,6 +98,7 @@ class StreamedMesh:
     sharp: dict[str, int] = field(default_factory=dict)  # sharp features' counts, when asked for
     face_error: np.ndarray | None = None  # (F,) distance bounds of simplified bricks' faces
     surface_sample: np.ndarray | None = None  # vertices of the bricks before simplifying
+    seam_vertices: np.ndarray | None = None  # ids of the vertices on seams between bricks
     triangles_meshed: int = 0  # triangles before the bricks were simplified
     helper_peak_bytes: int = 0  # peak memory of the simplifier's process, if one ran
 
@@ -184,7 +189,7 @@ class Assembler:
             face_error=np.concatenate(self.face_errors) if self.face_errors else None,
             surface_sample=(np.concatenate(self.surface_samples) if self.surface_samples
                             else None), triangles_meshed=self.triangles_meshed,
-            helper_peak_bytes=self.helper_peak_bytes)
+            helper_peak_bytes=self.helper_peak_bytes, seam_vertices=self.seams.ids())
 
 
 def mesh_bricks(plan: BrickPlan, worker, indices=None, triangles_hint: int = 0,

@@ -332,6 +332,81 @@ def test_curved_meshes_keep_topology_and_the_measured_bound(curved_meshes, name,
     assert abs(after.volume - before.volume) <= tolerance * before.area
 
 
+@pytest.fixture(scope="module")
+def finer_curved_meshes():
+    """A sphere and a torus at 64 cells: caps of many faces fit the tolerance."""
+    from sdfmesh import nodes
+    from sdfmesh.pipeline import mesh_scene
+
+    out = {}
+    for name, shape in (("sphere", nodes.Sphere(radius=1.0)),
+                        ("torus", nodes.Torus(major_radius=0.8, minor_radius=0.3))):
+        r = mesh_scene(shape, resolution=64)
+        out[name] = (np.asarray(r.vertices, np.float64), np.asarray(r.faces))
+    return out
+
+
+@pytest.mark.parametrize("name, shrink", [("sphere", 3.0), ("torus", 1.5)])
+def test_a_curved_surface_splits_into_caps_that_shrink_it(finer_curved_meshes, name, shrink):
+    """A whole sphere is one region far from any plane; split into caps by normal it
+    shrinks (before the split: not one triangle fewer at 64 cells), and the bound
+    still holds, measured against the input."""
+    verts, faces = finer_curved_meshes[name]
+    tolerance = 0.02  # about half a voxel
+    out = simplify(verts, faces, tolerance)
+    assert_same_topology((verts, faces), (out.vertices, out.faces))
+    assert len(out.faces) <= len(faces) / shrink  # measured: 3.9x and 1.7x
+    assert out.info["error_bound"] <= tolerance
+    assert hausdorff(verts, faces, out.vertices.astype(float), out.faces) <= tolerance * (1 + 1e-6)
+
+
+def test_an_unsound_fast_triangulation_gets_a_second_chance(monkeypatch, finer_curved_meshes):
+    """Plant a fault in the vectorised triangulations (a fan or a batch): one
+    triangle of each polygon they do turned inside out.  Those regions must be
+    triangulated again alone, not set aside: the same number of triangles as
+    with no fast path at all, in one attempt."""
+    import sdfmesh.simplify as module
+
+    verts, faces = finer_curved_meshes["sphere"]
+    real = module._triangulate_fast
+
+    def inside_out(loops, flat, starts, ends):
+        rows, owner, done, quick = real(loops, flat, starts, ends)
+        rows = rows.copy()
+        first = np.unique(owner[quick[owner]], return_index=True)[1]
+        rows[np.flatnonzero(quick[owner])[first]] = rows[np.flatnonzero(quick[owner])[first]][:, ::-1]
+        return rows, owner, done, quick
+
+    def none(loops, flat, starts, ends):
+        return np.zeros(len(starts), bool), np.zeros((0, 3), np.int64)
+
+    monkeypatch.setattr(module, "_triangulate_fast", inside_out)
+    planted = simplify(verts, faces, 0.02)
+    monkeypatch.undo()
+    monkeypatch.setattr(module, "_triangulate_convex", none)
+    monkeypatch.setattr(module, "_triangulate_batches", none)
+    alone = simplify(verts, faces, 0.02)
+    assert_same_topology((verts, faces), (planted.vertices, planted.faces))
+    assert len(planted.faces) == len(alone.faces) < len(faces) / 3
+    assert planted.info["attempts"] == alone.info["attempts"]
+
+
+def test_focus_merges_only_the_regions_that_touch_it():
+    """The whole mesh's pass after its bricks': a box's faces, focus on one corner's
+    vertices: the three faces at that corner merge, the other three keep theirs."""
+    verts, faces = voxel_surface(np.ones((4, 4, 4), bool))
+    focus = np.all(verts == 0, axis=1)
+    out = simplify(verts, faces, 1e-3, focus=focus)
+    assert_same_topology((verts, faces), (out.vertices, out.faces))
+    on_far_side = np.any(np.all(verts[faces] == 4, axis=1), axis=1)  # faces on x, y or z = 4
+    before = {tuple(sorted(t)) for t in faces[on_far_side].tolist()}
+    after = {tuple(sorted(t)) for t in out.source_vertex[out.faces].tolist()}
+    assert before <= after  # untouched, face for face
+    # Each near face keeps its 4 corners and the 3 vertices inside each of its 2
+    # edges with a far face (whose triangles stay): 10 corners, 8 triangles.
+    assert len(out.faces) == len(before) + 3 * 8
+
+
 @pytest.mark.parametrize("name", ["sphere", "torus", "rock"])
 def test_the_curved_pass_keeps_topology(curved_meshes, name):
     """manifold3d's pass (opt-in) reduces much more; its distance is not asserted."""
