@@ -751,6 +751,7 @@ class _Regions:
         self._joins, self._geometry, self._face_error = joins, geometry, face_error
         self._budget, self._keep = budget, keep_faces
         self._split = None  # faces of the regions split_curved split
+        self._cap = None  # per face, the cap split_curved put it in (0: none)
         self.count, self.label = _components(graph)
         (self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset,
          self._high, self._low, self._face_dot) = _fit_planes(self.label, self.count, geometry,
@@ -836,22 +837,25 @@ class _Regions:
         those that are bad only by their faces' own error) are not touched.
         """
         split = np.zeros(len(self.label), bool)
-        for _ in range(SPLIT_ROUNDS):
+        cap = np.zeros(len(self.label), np.int64)
+        for round_ in range(1, SPLIT_ROUNDS + 1):
             bad = self._curved_regions()
             if not bad.any():
                 break
-            bins = np.rint(self._geometry.normal / theta).astype(np.int64)
-            span = int(np.ceil(1.0 / theta)) + 1
-            self._normal_bin = ((bins[0] + span) * (2 * span + 1) + bins[1] + span) * (
+            faces = np.flatnonzero(bad[self.label])
+            bins = np.rint(self._geometry.normal[:, faces] / theta).astype(np.int64)
+            span = int(np.ceil(1.0 / theta)) + 1  # |bin| <= span: under 2^33 keys a round
+            cap[faces] = (round_ << 36) + ((bins[0] + span) * (2 * span + 1) + bins[1] + span) * (
                 2 * span + 1) + bins[2] + span
-            split |= bad[self.label]
-            self._split = split
-            self._form_again(np.flatnonzero(bad), split=True)
+            split[faces] = True
+            self._split, self._cap = split, cap
+            self._form_again(np.flatnonzero(bad))
             theta /= 2.0
 
-    def _form_again(self, regions, split=False):
-        """Form again the given regions from their faces not kept (split: joining
-        only faces of one normal bin)."""
+    def _form_again(self, regions):
+        """Form again the given regions from their faces not kept, joining only
+        faces of one cap (split_curved's): a cap formed again after some of its
+        faces were set aside must not grow back into its neighbours."""
         keep_faces = self._keep
         affected = np.zeros(self.count, bool)
         affected[regions] = True
@@ -861,8 +865,8 @@ class _Regions:
         neighbour = self._joins.neighbour.reshape(-1, 3)[members]
         own = np.arange(len(members), dtype=np.int32)[:, None]
         use = (local[neighbour] >= 0) & ~keep_faces[neighbour] & ~keep_faces[members][:, None]
-        if split:
-            use &= self._normal_bin[neighbour] == self._normal_bin[members][:, None]
+        if self._cap is not None:
+            use &= self._cap[neighbour] == self._cap[members][:, None]
         graph = np.where(use, local[neighbour], own).ravel()
         count, label = _components(graph)
         fit = _fit_planes(label, count, self._geometry, self._face_error, members)

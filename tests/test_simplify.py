@@ -360,6 +360,32 @@ def test_a_curved_surface_splits_into_caps_that_shrink_it(finer_curved_meshes, n
     assert hausdorff(verts, faces, out.vertices.astype(float), out.faces) <= tolerance * (1 + 1e-6)
 
 
+def test_a_cap_formed_again_stays_inside_its_cap(finer_curved_meshes):
+    """Setting faces of split caps aside forms their regions again; the regions
+    must stay inside their caps (joined back across them, a cap is as curved as
+    before the split and loses its faces ring by ring)."""
+    import sdfmesh.simplify as module
+
+    verts, faces = finer_curved_meshes["sphere"]
+    tris = faces.astype(np.int64)
+    tolerance, chain = 0.02, 0.01
+    topo, geometry = module._Topology(tris, len(verts)), module._FaceGeometry(verts, tris)
+    joins = module._joinable(topo, geometry, tolerance, chain, np.zeros(len(tris)))
+    regions = module._Regions(joins, geometry, tolerance - chain, np.zeros(len(tris)),
+                              np.zeros(len(tris), bool))
+    assert regions.count == 1  # the whole sphere, one region far from any plane
+    regions.split_curved(module._normal_bin_size(tolerance, geometry))
+    caps = regions.label.copy()
+    assert regions.merged.sum() > 100
+    # one face of every tenth cap set aside: all those caps are formed again
+    first = np.unique(caps, return_index=True)[1]
+    regions.set_aside(first[::10])
+    formed = ~regions._keep
+    cap_of_region = {}
+    for region, cap in zip(regions.label[formed], caps[formed]):
+        assert cap_of_region.setdefault(region, cap) == cap
+
+
 def test_an_unsound_fast_triangulation_gets_a_second_chance(monkeypatch, finer_curved_meshes):
     """Plant a fault in the vectorised triangulations (a fan or a batch): one
     triangle of each polygon they do turned inside out.  Those regions must be
