@@ -1255,8 +1255,9 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
         drop = np.isin(owner, again)
         rows, owner, failed = _triangulate_alone(loops, flat, starts, ends, again,
                                                  rows[~drop], owner[~drop])
-        if failed.size:
-            unsound = polygon_region[failed]
+        if failed.size:  # those, and the unsound regions that had no second chance
+            unsound = np.union1d(np.setdiff1d(unsound, polygon_region[again]),
+                                 polygon_region[failed])
             break
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
