@@ -19,6 +19,16 @@ triangles fail (wrong count, a flat triangle that cannot be flipped away, or
 output edges that do not pair up with their reverses: checked for every pass)
 keeps all its faces.
 
+Curved surfaces: each face of a sphere is flat enough to join its neighbours, so
+the whole sphere joins up into one region far from any plane.  A region too
+curved for the budget by its shape alone is split into caps by its faces'
+normals (cubes in normal space), and a cap still too curved is split again with
+half the spread (_Regions.split_curved); a cap formed again after faces were set
+aside stays inside its cap.  Tens of thousands of caps are triangulated at once
+where they can be (quadrilaterals, a fan for a strictly convex loop, batches for
+the ear clipper), and a region whose fast triangles turn out unsound is tried
+again alone before its faces are set aside.
+
 Speed: half-edge pairing sorts the keys with their index packed into the low
 bits (a plain sort, several times faster than argsort); faces on one plane are
 joined by comparing rounded plane keys (two integers per face), and only the
