@@ -79,6 +79,7 @@ FOLD_NOISE = 64
 # times gave more on its bricks (156,180 against 141,240).
 CAP_SPREAD = 2.0
 SPLIT_ROUNDS = 4
+MIN_CAP_SPREAD = 1e-3  # radians; no finer (and the caps' keys stay apart, round by round)
 
 # Regions whose polygons go to the ear clipper in one call (_triangulate_batches).
 BATCH_REGIONS = 256
@@ -850,11 +851,11 @@ class _Regions:
         cap = np.zeros(len(self.label), np.int64)
         for round_ in range(1, SPLIT_ROUNDS + 1):
             bad = self._curved_regions()
-            if not bad.any():
+            if not bad.any() or not theta >= MIN_CAP_SPREAD:  # (a zero tolerance: none)
                 break
             faces = np.flatnonzero(bad[self.label])
             bins = np.rint(self._geometry.normal[:, faces] / theta).astype(np.int64)
-            span = int(np.ceil(1.0 / theta)) + 1  # |bin| <= span: under 2^33 keys a round
+            span = int(np.ceil(1.0 / theta)) + 1  # |bin| <= span <= 1001: under 2^33 keys a round
             cap[faces] = (round_ << 36) + ((bins[0] + span) * (2 * span + 1) + bins[1] + span) * (
                 2 * span + 1) + bins[2] + span
             split[faces] = True
@@ -1522,7 +1523,9 @@ def _triangulate_batches(loops, flat, starts, ends, per_call=BATCH_REGIONS):
         want = (e - s) - 2
         got = np.bincount(tri_owner, minlength=len(s))
         extent = width.max(axis=1)
-        area = _doubled_area(placed[local[:, 0]], placed[local[:, 1]], placed[local[:, 2]])
+        # flat in the region's own coordinates (shifted, they carry the shift's rounding)
+        own = flat[rows]
+        area = _doubled_area(own[local[:, 0]], own[local[:, 1]], own[local[:, 2]])
         flat_tri = area <= 1e-12 * extent[tri_owner] ** 2
         ok = (got == want) & (np.bincount(tri_owner, ~whole | flat_tri, minlength=len(s)) == 0)
         done[at[ok]] = True

@@ -134,6 +134,18 @@ def test_a_rotated_box_flat_to_rounding_becomes_twelve_triangles():
     assert len(out.faces) == 12
 
 
+def test_a_zero_tolerance_merges_only_what_is_flat_to_the_bit():
+    """Tolerance 0 (or a tiny one): a rotated box, flat only to rounding, is too curved
+    for any cap; nothing is split or merged, and nothing fails."""
+    verts, faces = voxel_surface(np.ones((6, 3, 4), bool), spacing=0.1)
+    verts = (verts @ rotation(1).T + 0.3).astype(np.float32)
+    for tolerance in (0.0, 1e-300):
+        out = simplify(verts, faces, tolerance)
+        assert_same_topology((verts, faces), (out.vertices, out.faces))
+        assert out.info["error_bound"] <= tolerance
+        assert len(out.faces) <= len(faces)
+
+
 def test_the_level_2_sponge_keeps_genus_81_and_collapses_its_faces():
     verts, faces = voxel_surface(menger_occupancy(2))
     out = simplify(verts, faces, 1e-3)
