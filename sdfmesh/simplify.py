@@ -128,9 +128,10 @@ def simplify(vertices, faces, tolerance: float, locked=None, face_error=None,
     seams (V,) int: for a brick, which of its faces (bits) each locked vertex lies
         on; no new edge joins two vertices on one face (the neighbour across it,
         simplified alone, could make the same edge: four triangles on it).
-    focus (V,) bool: merge only regions with a face at one of these vertices (the
+    focus (V,) bool: merge only regions with a face at one of these vertices, as
+        first formed (pieces of them formed again later may merge too), for the
         whole mesh's pass after its bricks': only regions at the seams, which the
-        bricks kept, can gain; the others were merged, or set aside, already).
+        bricks kept, can gain; the others were merged, or set aside, already.
     face_error (F,) float: the distance bound each input face already carries
         (from an earlier pass); the output's bound includes it.
     curved: after merging flat regions, let manifold3d's simplifier (edge
