@@ -21,7 +21,8 @@ import numpy as np
 
 from .camera import Camera
 from .exact import exact_distance
-from .geometry import exact_distance_to_mesh, polydata, project_to_surface, sample_faces
+from .geometry import (exact_distance_to_mesh, polydata, project_to_surface, sample_faces,
+                       triangle_cross)
 from .render import RenderResult, RenderSettings, linear_to_srgb8
 from .sampling import Evaluator
 
@@ -75,8 +76,7 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
     import pyvista as pv
 
     settings = settings or RenderSettings()
-    mesh = _polydata(verts, faces).compute_normals(cell_normals=False, auto_orient_normals=False,
-                                                   consistent_normals=False, split_vertices=False)
+    mesh = _shading_mesh(verts, faces)
     normals = np.asarray(mesh.point_data["Normals"], dtype=np.float64)
 
     plotter = _plotter(camera)
@@ -106,6 +106,51 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
     depth = (-depth_z / (directions @ forward)).astype(np.float32)  # along the ray, like the tracer
     normal_image[~np.isfinite(depth)] = np.nan
     return Raster(rgb=np.asarray(rgb, dtype=np.uint8), depth=depth, normals=normal_image)
+
+
+FEATURE_ANGLE = 30.0  # degrees: faces meeting more sharply than this are shaded apart
+
+
+def _shading_mesh(verts, faces):
+    """The mesh as drawn: split along edges sharper than FEATURE_ANGLE (VTK's
+    vtkPolyDataNormals duplicates their vertices), with normals by Max's weights
+    on the split mesh, so flat faces stay flat and smooth surfaces smooth.
+
+    Unsplit, a simplified sponge's faces (a few triangles each, every corner on
+    an edge of the solid) took their corners' normals averaged over faces at
+    right angles: 26 degrees off on average at 128 cells; split, 0.6."""
+    split = _polydata(verts, faces).compute_normals(
+        cell_normals=False, point_normals=True, split_vertices=True,
+        feature_angle=FEATURE_ANGLE, auto_orient_normals=False, consistent_normals=False)
+    points = np.asarray(split.points, dtype=np.float64)
+    triangles = np.asarray(split.regular_faces, dtype=np.int64)
+    split.point_data["Normals"] = vertex_normals(points, triangles).astype(np.float32)
+    split.point_data.active_normals_name = "Normals"
+    return split
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normals per vertex by Max's weights (N. Max, 1999): each face's
+    a x b / (|a|^2 |b|^2) for its two edges a, b at the vertex, exact for vertices
+    on a sphere.
+
+    VTK's vtkPolyDataNormals gives every face around a vertex the same weight, so
+    a simplified mesh's slivers (caps meet their neighbours in thin triangles)
+    darken the shading in streaks.  Measured against the tracer's normals (the
+    SDF's gradient) at 128 cells, mean over the pixels: a torus simplified within
+    a quarter voxel 1.36 degrees with VTK's, 0.69 weighted by area, 0.39 with
+    these; unsimplified 0.43, 0.56 and 0.40 (the sphere: 0.24, 0.26, 0.23)."""
+    v = np.asarray(verts, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    total = np.zeros_like(v)
+    for k in range(3):
+        here = v[f[:, k]]
+        a, b = v[f[:, (k + 1) % 3]] - here, v[f[:, (k + 2) % 3]] - here
+        weight = np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b)
+        cross = triangle_cross(here, here + a, here + b)
+        np.add.at(total, f[:, k], cross / np.where(weight > 0, weight, np.inf)[:, None])
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    return total / np.where(length > 0, length, 1.0)
 
 
 def _display(linear) -> tuple[float, float, float]:

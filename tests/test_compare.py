@@ -132,3 +132,33 @@ def test_distances_to_a_mesh_with_zero_area_triangles_stay_finite():
     d = exact_distance_to_mesh(points, verts, faces)
     assert np.all(np.isfinite(d))
     assert d == pytest.approx([1.0, 1.0, 0.5])
+
+
+def test_a_simplified_torus_is_shaded_with_the_sdfs_normals():
+    """A simplified mesh's caps meet in slivers.  VTK's vertex normals weight every
+    face around a vertex alike and, there, darken the shading in streaks: the
+    pixels' normals, against the tracer's (the SDF's gradient), were off by 1.36
+    degrees on average at 128 cells; by Max's weights 0.39."""
+    from sdfmesh.simplify import simplify
+
+    torus = n.Torus(major_radius=0.8, minor_radius=0.3)
+    meshed = sdfmesh.mesh_scene(torus, resolution=128)
+    out = simplify(np.asarray(meshed.vertices, np.float64), np.asarray(meshed.faces),
+                   0.25 * meshed.grid.h)
+    assert len(out.faces) < 0.8 * len(meshed.faces)
+    c = compare_scene(torus, resolution=128, mesh=(out.vertices, out.faces))
+    assert c.report["image"]["normal_error_mean_degrees"] < 0.6
+
+
+def test_a_simplified_sponge_is_shaded_flat():
+    """A sharp, simplified sponge: a few triangles a face, every corner on an edge of
+    the solid.  Shaded without splitting its edges, its faces took normals averaged
+    over faces at right angles (26 degrees off on average at 128 cells); split along
+    edges sharper than the feature angle, they are flat."""
+    from sdfmesh.scene import load_scene
+
+    sponge = load_scene("examples/menger.toml", ["sdf.level=2"])
+    meshed = sdfmesh.mesh_scene(sponge, resolution=64, sharp=True, tolerance="0.25vox")
+    assert len(meshed.faces) < 2000
+    c = compare_scene(sponge, resolution=64, mesh=(meshed.vertices, meshed.faces))
+    assert c.report["image"]["normal_error_mean_degrees"] < 2.0
