@@ -1252,14 +1252,23 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     rows, owner, done, quick = _triangulate_fast(loops, flat, starts, ends)
     rest = np.flatnonzero(~done)
     rows, owner, failed = _triangulate_alone(loops, flat, starts, ends, rest, rows, owner)
-    if failed.size:
-        return tris, face_error, np.flatnonzero(np.isin(regions.label, polygon_region[failed]))
-    kept_faces = tris[keep]
+    # Regions the ear clipper failed on keep their faces for the check below, so that
+    # one attempt finds the other unsound regions too; those beside a failed region
+    # are left to the next attempt (its faces use vertices their chains dropped).
+    lost = polygon_region[failed]
+    as_they_were = keep | np.isin(regions.label, lost)
+    kept_faces = tris[as_they_were]
+    beside_lost = np.zeros(regions.count, bool)
+    if lost.size:
+        lost_vertex = np.zeros(len(verts), bool)
+        lost_vertex[tris[np.isin(regions.label, lost)]] = True
+        beside_lost[regions.label[lost_vertex[tris].any(axis=1)]] = True
     open_start, open_end = topo.start[topo.open], topo.end_of(topo.open)
     while True:
         faces = np.concatenate([kept_faces, loops.vertex[rows]])
         unsound = _unsound_regions(verts, faces, len(kept_faces), polygon_region[owner],
                                    open_start, open_end, seams)
+        unsound = unsound[~beside_lost[unsound]]
         again = np.flatnonzero(quick & np.isin(polygon_region, unsound))
         if not again.size:
             break
@@ -1271,6 +1280,7 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
             unsound = np.union1d(np.setdiff1d(unsound, polygon_region[again]),
                                  polygon_region[failed])
             break
+    unsound = np.union1d(unsound, lost)
     if unsound.size:
         return tris, face_error, np.flatnonzero(np.isin(regions.label, unsound))
     error = np.concatenate([face_error[keep], region_error[polygon_region[owner]]])
