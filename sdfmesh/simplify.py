@@ -194,11 +194,12 @@ def _merge_flat(verts, tris, tolerance, locked, face_error, seams=None,
     # earlier passes used is taken off first.
     chain_tol = max(tolerance - float(face_error.max(initial=0.0)), 0.0) / 2.0
     joinable = _joinable(topo, geometry, tolerance, chain_tol, face_error)
+    cap_spread = _normal_bin_size(tolerance, geometry)
     attempt = 0
     while True:  # each failed attempt keeps more faces as they are, so this ends
         attempt += 1
         result = _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol,
-                             locked, face_error, keep_faces, seams, focus)
+                             locked, face_error, keep_faces, cap_spread, seams, focus)
         if not result.failed_faces.size:
             break
         if keep_faces[result.failed_faces].all():
@@ -680,7 +681,7 @@ class _PassResult:
 
 
 def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, locked,
-                face_error, keep_faces, seams=None, focus=None) -> _PassResult:
+                face_error, keep_faces, cap_spread, seams=None, focus=None) -> _PassResult:
     """One attempt: regions, their boundary chains, dropped vertices, new triangles.
 
     Faces that make a region unsuitable (too far from its plane, or where its
@@ -688,7 +689,7 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     formed again.
     """
     regions = _Regions(joinable, geometry, tolerance - chain_tol, face_error, keep_faces)
-    regions.split_curved(_normal_bin_size(tolerance, geometry))
+    regions.split_curved(cap_spread)
     if focus is not None:
         regions.set_aside_unfocused(focus[tris].any(axis=1))
     for _ in range(len(tris) + 1):  # each round sets at least one more face aside
@@ -762,7 +763,6 @@ class _Regions:
             graph = np.where(keep_faces[graph] | keep_faces[own], own, graph)
         self._joins, self._geometry, self._face_error = joins, geometry, face_error
         self._budget, self._keep = budget, keep_faces
-        self._split = None  # faces of the regions split_curved split
         self._cap = None  # per face, the cap split_curved put it in (0: none)
         self.count, self.label = _components(graph)
         (self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset,
@@ -801,11 +801,10 @@ class _Regions:
 
     def pairs_apart(self, topo):
         """The pairs (indices into topo.pair_*) whose faces lie in different
-        regions, ascending.  Only pairs not joined can, ..."""
+        regions, ascending.  Only pairs not joined can, and pairs at a kept face or
+        at a face of a cap (joined pairs there may now lie in two caps)."""
         pairs = self._joins.apart
-        # ... and pairs at a kept face, or in a region split by normals (joined pairs
-        # there may now lie in two caps).
-        loose = self._keep if self._split is None else self._keep | self._split
+        loose = self._keep if self._cap is None else self._keep | (self._cap != 0)
         if loose.any():
             at_loose = np.flatnonzero(loose[topo.pair_face_a] | loose[topo.pair_face_b])
             pairs = np.union1d(pairs, at_loose)
@@ -848,7 +847,6 @@ class _Regions:
         round divides it by about 4).  Regions flat enough (every flat one, and
         those that are bad only by their faces' own error) are not touched.
         """
-        split = np.zeros(len(self.label), bool)
         cap = np.zeros(len(self.label), np.int64)
         for round_ in range(1, SPLIT_ROUNDS + 1):
             bad = self._curved_regions()
@@ -859,8 +857,7 @@ class _Regions:
             span = int(np.ceil(1.0 / theta)) + 1  # |bin| <= span <= 1001: under 2^33 keys a round
             cap[faces] = (round_ << 36) + ((bins[0] + span) * (2 * span + 1) + bins[1] + span) * (
                 2 * span + 1) + bins[2] + span
-            split[faces] = True
-            self._split, self._cap = split, cap
+            self._cap = cap
             self._form_again(np.flatnonzero(bad))
             theta /= 2.0
 
@@ -1256,12 +1253,12 @@ def _triangulate_regions(verts, tris, topo, regions, loops, chain_dev, face_erro
     # one attempt finds the other unsound regions too; those beside a failed region
     # are left to the next attempt (its faces use vertices their chains dropped).
     lost = polygon_region[failed]
-    as_they_were = keep | np.isin(regions.label, lost)
-    kept_faces = tris[as_they_were]
+    lost_face = np.isin(regions.label, lost)
+    kept_faces = tris[keep | lost_face]
     beside_lost = np.zeros(regions.count, bool)
     if lost.size:
         lost_vertex = np.zeros(len(verts), bool)
-        lost_vertex[tris[np.isin(regions.label, lost)]] = True
+        lost_vertex[tris[lost_face]] = True
         beside_lost[regions.label[lost_vertex[tris].any(axis=1)]] = True
     open_start, open_end = topo.start[topo.open], topo.end_of(topo.open)
     while True:
@@ -1466,8 +1463,7 @@ def _triangulate_convex(loops, flat, starts, ends):
     if not len(pick):
         return done, np.zeros((0, 3), np.int64)
     n = size[pick]
-    owner = np.repeat(np.arange(len(pick)), n)
-    row = starts[pick][owner] + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    row, owner, offsets = _polygon_rows(starts[pick], ends[pick])
     first = starts[pick][owner]
     following = first + (row - first + 1) % n[owner]
     before = first + (row - first - 1) % n[owner]
@@ -1477,7 +1473,7 @@ def _triangulate_convex(loops, flat, starts, ends):
     left = np.bincount(owner, turn >= CONVEX_TURN, minlength=len(pick)) == n
     once = np.abs(np.bincount(owner, turn, minlength=len(pick)) - 2 * np.pi) < 1e-6
     order = np.lexsort((-turn, owner))
-    apex = order[np.r_[0, np.cumsum(n)[:-1]]] - np.r_[0, np.cumsum(n)[:-1]]
+    apex = order[offsets] - offsets
     ok = left & once
     convex, apex = pick[ok], apex[ok]
     done[convex] = True
@@ -1487,9 +1483,7 @@ def _triangulate_convex(loops, flat, starts, ends):
     s0, m, k = starts[convex][owner], n[owner], apex[owner]
     faces = np.stack([s0 + k, s0 + (k + j) % m, s0 + (k + j + 1) % m], axis=1).astype(np.int64)
     area = _doubled_area(flat[faces[:, 0]], flat[faces[:, 1]], flat[faces[:, 2]])
-    low = np.minimum.reduceat(flat[row], np.r_[0, np.cumsum(size[pick])[:-1]], axis=0)
-    high = np.maximum.reduceat(flat[row], np.r_[0, np.cumsum(size[pick])[:-1]], axis=0)
-    extent = (high - low).max(axis=1)[ok][owner]
+    extent = _polygon_box(flat[row], offsets)[1].max(axis=1)[ok][owner]
     flat_face = area <= 1e-12 * extent * extent  # as _triangulate_polygon's flat triangles
     if flat_face.any():  # (nearly straight corners: the ear clipper decides)
         bad = np.unique(owner[flat_face])
@@ -1518,10 +1512,8 @@ def _triangulate_batches(loops, flat, starts, ends, per_call=BATCH_REGIONS):
     for group in range(0, len(fit), per_call):
         at = fit[group:group + per_call]
         s, e = starts[at], ends[at]
-        rows = np.concatenate([np.arange(a, b) for a, b in zip(s, e)])
-        owner = np.repeat(np.arange(len(s)), e - s)
-        low = np.minimum.reduceat(flat[rows], np.r_[0, np.cumsum(e - s)[:-1]], axis=0)
-        width = np.maximum.reduceat(flat[rows], np.r_[0, np.cumsum(e - s)[:-1]], axis=0) - low
+        rows, owner, offsets = _polygon_rows(s, e)
+        low, width = _polygon_box(flat[rows], offsets)
         gap = 0.5 * float(width.max(initial=0.0)) + 1.0
         shift = np.cumsum(np.r_[0.0, width[:-1, 0] + gap])
         placed = flat[rows] - low[owner] + np.stack([shift[owner], np.zeros(len(rows))], axis=1)
@@ -1549,13 +1541,27 @@ def _loop_areas(flat, starts, ends):
     """Twice the signed area of each polygon flat[start:end] (one loop each)."""
     if not len(starts):
         return np.zeros(0)
-    size = ends - starts
-    first = np.r_[0, np.cumsum(size)[:-1]]
-    rows = np.repeat(starts - first, size) + np.arange(size.sum())
+    rows, _, first = _polygon_rows(starts, ends)
     nxt = rows + 1
-    nxt[first + size - 1] = starts
+    nxt[first + (ends - starts) - 1] = starts
     cross = flat[rows, 0] * flat[nxt, 1] - flat[nxt, 0] * flat[rows, 1]
     return np.add.reduceat(cross, first)
+
+
+def _polygon_rows(starts, ends):
+    """The rows starts[i]:ends[i] of every polygon, one polygon after another: (rows,
+    the polygon of each, where each polygon's rows begin among them)."""
+    size = ends - starts
+    first = np.cumsum(size) - size
+    rows = np.repeat(starts - first, size) + np.arange(size.sum())
+    return rows, np.repeat(np.arange(len(starts)), size), first
+
+
+def _polygon_box(points, first):
+    """Per polygon (its rows of points beginning at first, none empty): the lowest
+    corner of its bounding box and the box's size."""
+    low = np.minimum.reduceat(points, first, axis=0)
+    return low, np.maximum.reduceat(points, first, axis=0) - low
 
 
 def _triangulate_polygon(flat, loop_ids):
