@@ -142,13 +142,16 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     these; unsimplified 0.43, 0.56 and 0.40 (the sphere: 0.24, 0.26, 0.23)."""
     v = np.asarray(verts, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    total = np.zeros_like(v)
+    corner, weighted = [], []
     for k in range(3):
-        here = v[f[:, k]]
-        a, b = v[f[:, (k + 1) % 3]] - here, v[f[:, (k + 2) % 3]] - here
+        here, after, before = v[f[:, k]], v[f[:, (k + 1) % 3]], v[f[:, (k + 2) % 3]]
+        a, b = after - here, before - here
         weight = np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b)
-        cross = triangle_cross(here, here + a, here + b)
-        np.add.at(total, f[:, k], cross / np.where(weight > 0, weight, np.inf)[:, None])
+        corner.append(f[:, k])
+        weighted.append(triangle_cross(here, after, before)
+                        / np.where(weight > 0, weight, np.inf)[:, None])
+    corner, weighted = np.concatenate(corner), np.concatenate(weighted)
+    total = np.stack([np.bincount(corner, weighted[:, i], len(v)) for i in range(3)], axis=1)
     length = np.linalg.norm(total, axis=1, keepdims=True)
     return total / np.where(length > 0, length, 1.0)
 
