@@ -859,7 +859,37 @@ class _Regions:
                 2 * span + 1) + bins[2] + span
             self._cap = cap
             self._form_again(np.flatnonzero(bad))
+            self._adopt_lone_faces()
             theta /= 2.0
+
+    def _adopt_lone_faces(self):
+        """A face alone in its cap, between two or three faces of one region, joins
+        that region's cap.
+
+        A face's normal is only as good as its shape: a thin face between
+        crossings that lie exactly on a sphere (--sharp refines them onto f = 0)
+        can turn a degree or two away from its neighbours, into a bin that none of
+        them is in.  Alone, it keeps its three corners and breaks the chains
+        around it.  Measured on a sphere's bricks at 256 cells: 2,287 such faces
+        with --sharp against 876 without, and 199,896 triangles against 138,910.
+        Only a face that fills a notch (two of its neighbours in the region) is
+        moved: moving every lone face gave the rock's caps outlines that the
+        triangulator failed on, and a fifth more attempts.
+        """
+        cap, keep = self._cap, self._keep
+        lone = np.flatnonzero((self.size[self.label] == 1) & (cap != 0) & ~keep)
+        if not lone.size:
+            return
+        around = self._joins.neighbour.reshape(-1, 3)[lone]  # (itself where it may not join)
+        region = self.label[around]
+        size = np.where((around != lone[:, None]) & ~keep[around], self.size[region], 0)
+        rows = np.arange(len(lone))
+        best = np.argmax(size, axis=1)
+        notch = (size[rows, best] >= 2) & (np.sum(region == region[rows, best][:, None], axis=1) >= 2)
+        lone, into = lone[notch], around[rows, best][notch]
+        if lone.size:
+            cap[lone] = cap[into]
+            self._form_again(np.unique(np.concatenate([self.label[lone], self.label[into]])))
 
     def _form_again(self, regions):
         """Form again the given regions from their faces not kept, joining only

@@ -355,6 +355,8 @@ def finer_curved_meshes():
                         ("torus", nodes.Torus(major_radius=0.8, minor_radius=0.3))):
         r = mesh_scene(shape, resolution=64)
         out[name] = (np.asarray(r.vertices, np.float64), np.asarray(r.faces))
+    r = mesh_scene(nodes.Sphere(radius=1.0), resolution=64, sharp=True)  # crossings on f = 0
+    out["sharp sphere"] = (np.asarray(r.vertices, np.float64), np.asarray(r.faces))
     return out
 
 
@@ -370,6 +372,21 @@ def test_a_curved_surface_splits_into_caps_that_shrink_it(finer_curved_meshes, n
     assert len(out.faces) <= len(faces) / shrink  # measured: 3.9x and 1.7x
     assert out.info["error_bound"] <= tolerance
     assert hausdorff(verts, faces, out.vertices.astype(float), out.faces) <= tolerance * (1 + 1e-6)
+
+
+def test_exact_crossings_cost_few_more_triangles_than_interpolated_ones(finer_curved_meshes):
+    """--sharp puts a sphere's vertices exactly on it; its thin faces' normals then turn
+    a degree or two, into normal bins their neighbours are not in.  Alone in a cap, a
+    face keeps its corners and breaks the chains around it: 12,270 triangles against
+    the interpolated sphere's 8,580 (1.43x) before such faces joined the cap around
+    them, 10,018 against 8,194 (1.22x) after.  The bound holds, measured."""
+    tolerance = 0.02
+    plain = simplify(*finer_curved_meshes["sphere"], tolerance)
+    verts, faces = finer_curved_meshes["sharp sphere"]
+    exact = simplify(verts, faces, tolerance)
+    assert_same_topology((verts, faces), (exact.vertices, exact.faces))
+    assert len(exact.faces) <= 1.3 * len(plain.faces)
+    assert hausdorff(verts, faces, exact.vertices.astype(float), exact.faces) <= tolerance * (1 + 1e-6)
 
 
 def test_a_cap_formed_again_stays_inside_its_cap(finer_curved_meshes):
