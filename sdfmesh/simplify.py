@@ -863,29 +863,34 @@ class _Regions:
             theta /= 2.0
 
     def _adopt_lone_faces(self):
-        """A face alone in its cap, between two or three faces of one region, joins
-        that region's cap.
+        """A face alone in its cap, with two or three of its neighbours in one region,
+        joins that region's cap (the largest such region, if two qualify).
 
         A face's normal is only as good as its shape: a thin face between
         crossings that lie exactly on a sphere (--sharp refines them onto f = 0)
         can turn a degree or two away from its neighbours, into a bin that none of
         them is in.  Alone, it keeps its three corners and breaks the chains
-        around it.  Measured on a sphere's bricks at 256 cells: 2,287 such faces
-        with --sharp against 876 without, and 199,896 triangles against 138,910.
-        Only a face that fills a notch (two of its neighbours in the region) is
+        around it.  Measured on a sphere's bricks at 256 cells (bricks alone, before
+        the whole mesh's pass): 2,287 such faces with --sharp against 876 without,
+        and 199,896 triangles against 138,910.  Only a face that fills a notch is
         moved: moving every lone face gave the rock's caps outlines that the
-        triangulator failed on, and a fifth more attempts.
+        triangulator failed on, and a fifth more attempts.  Two adjacent lone faces
+        may take one key from two regions of the same bin; those then join, which
+        is any cap's right.
         """
         cap, keep = self._cap, self._keep
         lone = np.flatnonzero((self.size[self.label] == 1) & (cap != 0) & ~keep)
         if not lone.size:
             return
         around = self._joins.neighbour.reshape(-1, 3)[lone]  # (itself where it may not join)
-        region = self.label[around]
-        size = np.where((around != lone[:, None]) & ~keep[around], self.size[region], 0)
+        joinable = (around != lone[:, None]) & ~keep[around]
+        neighbour_region = self.label[around]
+        twice = np.sum((neighbour_region[:, :, None] == neighbour_region[:, None, :])
+                       & joinable[:, None, :], axis=2) >= 2
+        score = np.where(joinable & twice, self.size[neighbour_region], 0)
         rows = np.arange(len(lone))
-        best = np.argmax(size, axis=1)
-        notch = (size[rows, best] >= 2) & (np.sum(region == region[rows, best][:, None], axis=1) >= 2)
+        best = np.argmax(score, axis=1)
+        notch = score[rows, best] >= 2
         lone, into = lone[notch], around[rows, best][notch]
         if lone.size:
             cap[lone] = cap[into]

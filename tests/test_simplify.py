@@ -379,7 +379,7 @@ def test_exact_crossings_cost_few_more_triangles_than_interpolated_ones(finer_cu
     a degree or two, into normal bins their neighbours are not in.  Alone in a cap, a
     face keeps its corners and breaks the chains around it: 12,270 triangles against
     the interpolated sphere's 8,580 (1.43x) before such faces joined the cap around
-    them, 10,018 against 8,194 (1.22x) after.  The bound holds, measured."""
+    them, 9,590 against 8,170 (1.17x) after.  The bound holds, measured."""
     tolerance = 0.02
     plain = simplify(*finer_curved_meshes["sphere"], tolerance)
     verts, faces = finer_curved_meshes["sharp sphere"]
