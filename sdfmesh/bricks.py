@@ -429,7 +429,9 @@ def _sharpen(worker: BrickMesher, plan: BrickPlan, start, sampled, node, axis, f
     rows = np.arange(len(node))
     # Each edge's two samples by flat index (np.take: faster than indexing by three arrays).
     strides = np.array([sampled.shape[1] * sampled.shape[2], sampled.shape[2], 1])  # C order
-    first = (node + halo) @ strides
+    first = (node[:, 0] + halo) * strides[0]  # (an integer matmul is no faster than a loop)
+    first += (node[:, 1] + halo) * strides[1]
+    first += node[:, 2] + halo
     fa = np.take(sampled, first)
     fb = np.take(sampled, first + strides[axis])
     t, normals, kink = worker.hermite.edges(node + start, axis, fa, fb, plan.grid)

@@ -84,16 +84,21 @@ class HermiteSampler:
         """first: (V, 3) global grid nodes; axis (V,); fa, fb the samples at both ends.
         Returns t (V,) in (0, 1) along the edge, unit gradients (V, 3) and how far each
         gradient's stencil is from linear (see KINK), float64."""
-        step = np.zeros((len(first), 3))
-        rows = np.arange(len(first))
-        step[rows, axis] = grid.h
-        start = grid.origin + grid.h * first
-        t, normals, kink = self._run(start, step, fa, fb, GRADIENT_STEP * grid.h, EDGE_STEPS)
+        # The kernel's columns written axis by axis: the same values as the (V, 3) starts
+        # and steps that _run takes, without building and transposing them.
+        n = len(first)
+        columns = self._columns(n)
+        for d in range(3):
+            columns[d, :n] = grid.origin[d] + grid.h * first[:, d]
+            columns[3 + d, :n] = np.where(axis == d, grid.h, 0.0)
+        t, normals, kink = self._launch(columns, n, fa, fb, GRADIENT_STEP * grid.h, EDGE_STEPS)
         # A mixed gradient again with a stencil ten times smaller: unless the crossing is
         # on the solid's edge itself, it then sees one face.
         mixed = np.flatnonzero(kink > KINK)
         if len(mixed):
-            at = start[mixed] + t[mixed, None] * step[mixed]
+            step = np.zeros((len(mixed), 3))
+            step[np.arange(len(mixed)), axis[mixed]] = grid.h
+            at = grid.origin + grid.h * first[mixed] + t[mixed, None] * step
             _, closer, closer_kink = self._run(at, np.zeros_like(at), -np.ones(len(mixed)),
                                                np.ones(len(mixed)), 0.1 * GRADIENT_STEP * grid.h, 0)
             better = closer_kink <= KINK
@@ -151,13 +156,22 @@ class HermiteSampler:
         return out
 
     def _run(self, start, step, fa, fb, gradient_step, steps):
+        """Kernel edge_hermite on segments start -> start + step (N, 3), f = fa, fb at
+        their ends: the crossing t, the unit gradient there, its stencil's kink."""
+        n = len(start)
+        columns = self._columns(n)
+        columns[0:3, :n], columns[3:6, :n] = start.T, step.T
+        return self._launch(columns, n, fa, fb, gradient_step, steps)
+
+    def _columns(self, n):
+        """The kernel's inputs, a row each (x0 y0 z0 dx dy dz fa fb), padded to whole lanes."""
+        return np.zeros((8, max(LANES, -(-n // LANES) * LANES)), self.evaluator.dtype)
+
+    def _launch(self, columns, n, fa, fb, gradient_step, steps):
         ev = self.evaluator
         cl, ctx, queue = ev.runtime.cl, ev.runtime.context, ev.runtime.queue
-        n = len(start)
-        padded = max(LANES, -(-n // LANES) * LANES)
+        padded = columns.shape[1]
         real = ev.dtype
-        columns = np.zeros((8, padded), real)
-        columns[0:3, :n], columns[3:6, :n] = start.T, step.T
         columns[6, :n], columns[7, :n] = fa, fb
         columns[6, n:], columns[7, n:] = -1, 1  # padding: any bracket
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
