@@ -80,6 +80,13 @@ FOLD_NOISE = 64
 CAP_SPREAD = 2.0
 SPLIT_ROUNDS = 4
 MIN_CAP_SPREAD = 1e-3  # radians; no finer (and the caps' keys stay apart, round by round)
+# Rounds of joining neighbouring caps whose union still fits (_Regions.merge_caps), and
+# the round number in the keys of the caps they make: (MERGED_CAP << 36) + a count.
+# Measured on the bricks at 256 cells, 0.25 voxel: one round, two, four gave the sphere
+# 106,384, 97,346, 90,974 triangles (131,170 without), the rock 331,692, 320,230,
+# 308,766 (350,534) for 1.1x, 1.3x, 1.5x its simplifier's CPU.
+MERGE_ROUNDS = 2
+MERGED_CAP = SPLIT_ROUNDS + 1
 
 # Regions whose polygons go to the ear clipper in one call (_triangulate_batches).
 BATCH_REGIONS = 256
@@ -692,6 +699,7 @@ def _merge_pass(verts, tris, topo, geometry, joinable, tolerance, chain_tol, loc
     regions.split_curved(cap_spread)
     if focus is not None:
         regions.set_aside_unfocused(focus[tris].any(axis=1))
+    regions.merge_caps()
     for _ in range(len(tris) + 1):  # each round sets at least one more face aside
         if regions.bad_faces.size:
             regions.set_aside(regions.bad_faces)
@@ -732,6 +740,19 @@ def _normal_bin_size(tolerance, geometry):
     return CAP_SPREAD * np.sqrt(tolerance / extent) if extent > 0 else 1.0
 
 
+def _mutual_best(pairs, score, count):
+    """Indices of the pairs (a, b) that are each of their regions' lowest-scoring pair."""
+    side_of = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    index = np.concatenate([np.arange(len(pairs))] * 2)
+    order = np.lexsort((np.concatenate([score, score]), side_of))
+    first = np.ones(len(order), bool)
+    first[1:] = side_of[order[1:]] != side_of[order[:-1]]
+    best = np.full(count, -1)
+    best[side_of[order[first]]] = index[order[first]]
+    p = np.arange(len(pairs))
+    return p[(best[pairs[:, 0]] == p) & (best[pairs[:, 1]] == p)]
+
+
 def _components(graph):
     """Connected components of the faces, graph[3 f + k] (k < 3) being neighbours
     of face f (or f itself): (count, int64 labels).  The graph is already in CSR
@@ -764,6 +785,7 @@ class _Regions:
         self._joins, self._geometry, self._face_error = joins, geometry, face_error
         self._budget, self._keep = budget, keep_faces
         self._cap = None  # per face, the cap split_curved put it in (0: none)
+        self._merged_keys = 0  # caps made by merge_caps so far
         self.count, self.label = _components(graph)
         (self.size, self.normal, self.deviation, self.turned, self.in_error, self._offset,
          self._high, self._low, self._face_dot) = _fit_planes(self.label, self.count, geometry,
@@ -861,6 +883,104 @@ class _Regions:
             self._form_again(np.flatnonzero(bad))
             self._adopt_lone_faces()
             theta /= 2.0
+
+    def merge_caps(self, rounds=MERGE_ROUNDS):
+        """Join neighbouring caps whose union still fits the budget: each cap with the
+        neighbour whose union lies closest to its plane, where that choice is mutual.
+
+        Caps are cubes in normal space, so they are as wide as the surface's sharper
+        curvature allows in every direction: on a torus's tube, a cylinder or a
+        fillet, a cap could run much farther along the flatter direction.  Joining
+        pairs of caps, round after round, lets them (a torus at 256 cells: 165,630
+        triangles before, see the README for after).
+        """
+        if self._cap is None:
+            return
+        for _ in range(rounds):
+            pairs = self._cap_pairs()
+            if not len(pairs):
+                return
+            deviation, fits = self._union_fit(pairs)
+            pairs, deviation = pairs[fits], deviation[fits]
+            if not len(pairs):
+                return
+            chosen = _mutual_best(pairs, deviation, self.count)
+            if not len(chosen):
+                return
+            a, b = pairs[chosen, 0], pairs[chosen, 1]
+            # Each union gets a key of its own: with a's key it could join a third
+            # region of that key beside it, formed again in the same call.
+            union = np.full(self.count, -1, np.int64)
+            union[a] = union[b] = np.arange(len(a))
+            faces = np.flatnonzero(union[self.label] >= 0)
+            self._cap[faces] = (MERGED_CAP << 36) + self._merged_keys + union[self.label[faces]]
+            self._merged_keys += len(a)
+            self._form_again(np.concatenate([a, b]))
+
+    def _cap_pairs(self):
+        """(P, 2) distinct pairs (a < b) of merged, sound regions of caps that share a
+        joinable edge."""
+        neighbour = self._joins.neighbour
+        own = np.repeat(np.arange(len(self.label)), 3)
+        la, lb = self.label[own], self.label[neighbour]
+        good = self.merged & ~self._bad_regions()
+        use = (la != lb) & good[la] & good[lb] & (self._cap[own] != 0) & (self._cap[neighbour] != 0)
+        use &= ~self._keep[own] & ~self._keep[neighbour]
+        low, high = np.minimum(la[use], lb[use]), np.maximum(la[use], lb[use])
+        key = np.unique(low.astype(np.int64) * self.count + high)
+        return np.stack([key // self.count, key % self.count], axis=1)
+
+    def _union_fit(self, pairs):
+        """Each pair's union: its distance from its plane (through the faces' area-weighted
+        centroid, normal to their summed cross products, as _fit_planes fits), and whether
+        it fits the budget with no face turned away (judged from each region's own
+        spread of normals: conservative).  The union is fitted again when it is formed;
+        this only chooses."""
+        geometry, label, count = self._geometry, self.label, self.count
+        cross = np.stack([np.bincount(label, geometry.cross[k], count) for k in range(3)])
+        normal = cross[:, pairs[:, 0]] + cross[:, pairs[:, 1]]
+        normal /= np.maximum(np.sqrt(np.einsum("kp,kp->p", normal, normal)), 1e-300)
+        # The plane's offset: the normal's dot with the area-weighted sum of centroids.
+        centroid = geometry.corners(slice(None)).sum(axis=1) / 3.0
+        moment = np.stack([np.bincount(label, geometry.area * centroid[k], count) for k in range(3)])
+        area = np.bincount(label, geometry.area, count)
+        offset = np.einsum("kp,kp->p", normal, moment[:, pairs[:, 0]] + moment[:, pairs[:, 1]])
+        offset /= np.maximum(area[pairs[:, 0]] + area[pairs[:, 1]], 1e-300)
+        # The highest and lowest corner along the normal, over each region's vertices.
+        region, vertex = self._region_vertices()
+        start = np.searchsorted(region, np.arange(count + 1))
+        sizes = (start[1:] - start[:-1])[pairs]  # (P, 2)
+        total = sizes.sum(axis=1)
+        first = np.stack([start[pairs[:, 0]], start[pairs[:, 1]]], 1).ravel()
+        begin = np.repeat(first - (np.cumsum(sizes.ravel()) - sizes.ravel()), sizes.ravel())
+        rows = vertex[begin + np.arange(int(total.sum()))]
+        owner = np.repeat(np.arange(len(pairs)), total)
+        height = np.einsum("kv,kv->v", np.take(normal, owner, axis=1),
+                           np.take(geometry.columns, rows, axis=1))
+        cut = np.concatenate([[0], np.cumsum(total)[:-1]])
+        deviation = np.maximum(np.maximum.reduceat(height, cut) - offset,
+                               offset - np.minimum.reduceat(height, cut))
+        # A face of region r is within acos(face_dot_min[r]) of r's normal, which is
+        # within acos(normal . n_r) of the union's.
+        spread = np.arccos(np.clip(self._min_face_dot()[pairs], -1.0, 1.0))
+        turn = np.arccos(np.clip(np.einsum("pk,kp->p", self.normal[pairs[:, 0]], normal), -1, 1))
+        turn_b = np.arccos(np.clip(np.einsum("pk,kp->p", self.normal[pairs[:, 1]], normal), -1, 1))
+        worst = np.maximum(spread[:, 0] + turn, spread[:, 1] + turn_b)
+        in_error = np.maximum(self.in_error[pairs[:, 0]], self.in_error[pairs[:, 1]])
+        fits = in_error + 2.0 * deviation <= self._budget
+        return deviation, fits & (np.cos(np.minimum(worst, np.pi)) >= MIN_NORMAL_DOT)
+
+    def _region_vertices(self):
+        """(region, vertex) once per vertex of each region's faces, sorted by region."""
+        n_vertices = self._geometry.columns.shape[1]
+        key = np.unique(np.repeat(self.label, 3) * np.int64(n_vertices)
+                        + self._geometry._tris.ravel())
+        return key // n_vertices, key % n_vertices
+
+    def _min_face_dot(self):
+        """Per region, the least dot of a face's normal with the region's (not kept faces)."""
+        dot = np.where(self._keep, 1.0, self._face_dot)
+        return _min_by(self.label, dot, self.count)
 
     def _adopt_lone_faces(self):
         """A face alone in its cap, with two or three of its neighbours in one region,
