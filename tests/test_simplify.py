@@ -8,6 +8,7 @@ dense surface samples (tests/truth.py); flat inputs are exact voxel surfaces.
 import numpy as np
 import pytest
 
+import sdfmesh.simplify as simplify_module
 from sdfmesh.simplify import simplify
 from sdfmesh.validate import check_mesh
 from truth import menger_occupancy, point_triangle_distance
@@ -389,21 +390,28 @@ def test_exact_crossings_cost_few_more_triangles_than_interpolated_ones(finer_cu
     assert hausdorff(verts, faces, exact.vertices.astype(float), exact.faces) <= tolerance * (1 + 1e-6)
 
 
+def _first_regions(verts, faces, tolerance):
+    """The simplifier's first regions of a mesh (half the tolerance for the chains, as
+    _merge_flat gives them), and its face geometry."""
+    tris = faces.astype(np.int64)
+    chain = tolerance / 2
+    topo = simplify_module._Topology(tris, len(verts))
+    geometry = simplify_module._FaceGeometry(verts, tris)
+    joins = simplify_module._joinable(topo, geometry, tolerance, chain, np.zeros(len(tris)))
+    regions = simplify_module._Regions(joins, geometry, tolerance - chain, np.zeros(len(tris)),
+                                       np.zeros(len(tris), bool))
+    return regions, geometry
+
+
 def test_neighbouring_caps_join_where_their_union_fits(finer_curved_meshes):
     """Caps are cubes in normal space, as wide as the tube's sharp curvature allows in
     every direction; joined in pairs where the union still fits, they run along the
     ring.  Each union must fit its budget and keep one cap key; the torus then shrinks
     2.04x (1.80x before caps joined) within the bound, measured."""
-    import sdfmesh.simplify as module
-
     verts, faces = finer_curved_meshes["torus"]
-    tris = faces.astype(np.int64)
-    tolerance, chain = 0.02, 0.01
-    topo, geometry = module._Topology(tris, len(verts)), module._FaceGeometry(verts, tris)
-    joins = module._joinable(topo, geometry, tolerance, chain, np.zeros(len(tris)))
-    regions = module._Regions(joins, geometry, tolerance - chain, np.zeros(len(tris)),
-                              np.zeros(len(tris), bool))
-    regions.split_curved(module._normal_bin_size(tolerance, geometry))
+    tolerance = 0.02
+    regions, geometry = _first_regions(verts, faces, tolerance)
+    regions.split_curved(simplify_module._normal_bin_size(tolerance, geometry))
     caps_before = int(regions.merged.sum())
     bad_before = int(regions._bad_regions().sum())
     regions.merge_caps()
@@ -422,17 +430,11 @@ def test_a_cap_formed_again_stays_inside_its_cap(finer_curved_meshes):
     """Setting faces of split caps aside forms their regions again; the regions
     must stay inside their caps (joined back across them, a cap is as curved as
     before the split and loses its faces ring by ring)."""
-    import sdfmesh.simplify as module
-
     verts, faces = finer_curved_meshes["sphere"]
-    tris = faces.astype(np.int64)
-    tolerance, chain = 0.02, 0.01
-    topo, geometry = module._Topology(tris, len(verts)), module._FaceGeometry(verts, tris)
-    joins = module._joinable(topo, geometry, tolerance, chain, np.zeros(len(tris)))
-    regions = module._Regions(joins, geometry, tolerance - chain, np.zeros(len(tris)),
-                              np.zeros(len(tris), bool))
+    tolerance = 0.02
+    regions, geometry = _first_regions(verts, faces, tolerance)
     assert regions.count == 1  # the whole sphere, one region far from any plane
-    regions.split_curved(module._normal_bin_size(tolerance, geometry))
+    regions.split_curved(simplify_module._normal_bin_size(tolerance, geometry))
     caps = regions.label.copy()
     assert regions.merged.sum() > 100
     # one face of every tenth cap set aside: all those caps are formed again
