@@ -80,8 +80,8 @@ FOLD_NOISE = 64
 CAP_SPREAD = 2.0
 SPLIT_ROUNDS = 4
 MIN_CAP_SPREAD = 1e-3  # radians; no finer (and the caps' keys stay apart, round by round)
-# Rounds of joining neighbouring caps whose union still fits (_Regions.merge_caps), and
-# the round number in the keys of the caps they make: (MERGED_CAP << 36) + a count.
+# Rounds of joining neighbouring caps whose union still fits (_Regions.merge_caps); the
+# caps they make get keys (MERGED_CAP << 36) + a count, above every split_curved key.
 # Measured on the bricks at 256 cells, 0.25 voxel: one round, two, four gave the sphere
 # 106,384, 97,346, 90,974 triangles (131,170 without), the rock 331,692, 320,230,
 # 308,766 (350,534) for 1.1x, 1.3x, 1.5x its simplifier's CPU.
@@ -744,7 +744,9 @@ def _mutual_best(pairs, score, count):
     """Indices of the pairs (a, b) that are each of their regions' lowest-scoring pair."""
     side_of = np.concatenate([pairs[:, 0], pairs[:, 1]])
     index = np.concatenate([np.arange(len(pairs))] * 2)
-    order = np.lexsort((np.concatenate([score, score]), side_of))
+    # Ties go to the first pair (lowest index), the same for both of its regions, so
+    # the lowest-scoring pair of all is always mutual.
+    order = np.lexsort((index, np.concatenate([score, score]), side_of))
     first = np.ones(len(order), bool)
     first[1:] = side_of[order[1:]] != side_of[order[:-1]]
     best = np.full(count, -1)
@@ -891,8 +893,8 @@ class _Regions:
         Caps are cubes in normal space, so they are as wide as the surface's sharper
         curvature allows in every direction: on a torus's tube, a cylinder or a
         fillet, a cap could run much farther along the flatter direction.  Joining
-        pairs of caps, round after round, lets them (a torus at 256 cells: 165,630
-        triangles before, see the README for after).
+        pairs of caps, round after round, lets them (the torus at 256 cells: 144,452
+        triangles instead of 165,630).
         """
         if self._cap is None:
             return
@@ -934,7 +936,8 @@ class _Regions:
         """Each pair's union: its distance from its plane (through the faces' area-weighted
         centroid, normal to their summed cross products, as _fit_planes fits), and whether
         it fits the budget with no face turned away (judged from each region's own
-        spread of normals: conservative).  The union is fitted again when it is formed;
+        spread of normals: conservative, except that a sliver, which need only face the
+        same way, counts as aligned).  The union is fitted again when it is formed, so
         this only chooses."""
         geometry, label, count = self._geometry, self.label, self.count
         cross = np.stack([np.bincount(label, geometry.cross[k], count) for k in range(3)])
