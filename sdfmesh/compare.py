@@ -96,8 +96,10 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
     plotter.add_mesh(mesh, color=_display(settings.base_color()), smooth_shading=True,
                      ambient=settings.ambient, diffuse=settings.diffuse,
                      specular=settings.specular, specular_power=settings.shininess)
+    plotter.camera.clipping_range = _clipping_range(verts, camera)
     rgb = plotter.screenshot(return_img=True)
-    depth_z = plotter.get_image_depth(fill_value=np.nan)  # -z in camera space, NaN for background
+    # -z in camera space, NaN for background (the far plane), converted with the range drawn
+    depth_z = plotter.get_image_depth(fill_value=np.nan, reset_camera_clipping_range=False)
     plotter.close()
 
     normal_image = _normal_pass(mesh, normals, camera)
@@ -106,6 +108,22 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
     depth = (-depth_z / (directions @ forward)).astype(np.float32)  # along the ray, like the tracer
     normal_image[~np.isfinite(depth)] = np.nan
     return Raster(rgb=np.asarray(rgb, dtype=np.uint8), depth=depth, normals=normal_image)
+
+
+def _clipping_range(verts, camera: Camera) -> tuple[float, float]:
+    """Near and far planes around the mesh, with room on both sides.
+
+    The background is told from the mesh by its depth: the far plane, to a relative
+    1e-5 (pyvista).  VTK's own range for a sphere put the near plane at a thousandth
+    of the far one (and its default is 0.01 to 1000), where the depth buffer's
+    resolution at the far plane is coarser than that: the background came out
+    short of it and counted as mesh (the sphere's silhouettes: IoU 0.40).
+    """
+    forward = camera.basis()[2]
+    along = (np.asarray(verts, dtype=np.float64) - np.asarray(camera.position)) @ forward
+    far = 2.0 * float(along.max(initial=1.0))
+    near = max(0.5 * float(along.min(initial=far)), 1e-3 * far)
+    return near, far
 
 
 FEATURE_ANGLE = 30.0  # degrees: faces meeting more sharply than this are shaded apart

@@ -7,7 +7,7 @@ import sdfmesh
 from sdfmesh import nodes as n
 from sdfmesh.camera import Camera
 from sdfmesh.compare import compare_scene, geometry_metrics, image_metrics, rasterize
-from sdfmesh.render import Renderer, RenderSettings
+from sdfmesh.render import Renderer, RenderSettings, make_camera
 
 pytestmark = pytest.mark.device
 CAMERA = Camera(position=(1.6, 1.1, 2.6), target=(0.05, -0.03, 0.0), fov=40, width=120, height=90)
@@ -41,6 +41,20 @@ def test_both_renderers_frame_a_sphere_to_the_pixel():
         assert np.all(band[wrong]), f"{name} disagrees with the analytic silhouette off its edge"
     assert np.all(band[traced.hit != raster.hit])
     assert image_metrics(traced, raster, result.grid.h)["silhouette_iou"] > 0.98
+
+
+def test_the_background_stays_background_from_the_default_camera():
+    """pyvista tells the background by its depth, the far plane's.  Drawn with VTK's
+    clipping range (for a sphere the near plane at a thousandth of the far one, where
+    the depth buffer is coarser than pyvista's tolerance at the far plane), every
+    background pixel counted as mesh: `sdfmesh compare` of a sphere gave IoU 0.40."""
+    sphere = n.Sphere(radius=1.0)
+    result = sdfmesh.mesh_scene(sphere, resolution=64)
+    camera = make_camera(sphere, {"width": 160, "height": 120})
+    raster = rasterize(result.vertices, result.faces, camera)
+    truth = analytic_sphere_hits(camera, 1.0)
+    assert 0.2 < truth.mean() < 0.8
+    assert np.all(edge_band(truth)[raster.hit != truth])
 
 
 def test_hausdorff_shrinks_with_the_voxel_size():
