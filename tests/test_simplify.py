@@ -426,6 +426,22 @@ def test_neighbouring_caps_join_where_their_union_fits(finer_curved_meshes):
     assert hausdorff(verts, faces, out.vertices.astype(float), out.faces) <= tolerance * (1 + 1e-6)
 
 
+def test_mutual_best_pairs_are_a_matching_and_ties_still_choose():
+    """Each region joins at most one other per round; with every score tied the first
+    pair is still chosen (before, ties went by side and could choose none)."""
+    tied = simplify_module._mutual_best(np.array([[0, 1], [0, 2], [1, 2]]), np.ones(3), 3)
+    assert list(tied) == [0]
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        pairs = np.unique(np.sort(rng.integers(0, 12, (30, 2)), axis=1), axis=0)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        score = rng.integers(0, 4, len(pairs)).astype(float)
+        chosen = simplify_module._mutual_best(pairs, score, 12)
+        regions = pairs[chosen].ravel()
+        assert len(regions) == len(np.unique(regions))
+        assert len(chosen) >= 1  # the lowest-scoring pair of all is always mutual
+
+
 def test_a_cap_formed_again_stays_inside_its_cap(finer_curved_meshes):
     """Setting faces of split caps aside forms their regions again; the regions
     must stay inside their caps (joined back across them, a cap is as curved as
