@@ -80,7 +80,11 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
     normals = np.asarray(mesh.point_data["Normals"], dtype=np.float64)
 
     plotter = _plotter(camera)
-    plotter.set_background(_display(settings.background))  # pyvista takes sRGB colours
+    # Shaded in linear light, as the tracer shades, and encoded to sRGB after: VTK
+    # lights whatever colours it is given, and given sRGB ones it darkened every slope
+    # (the mesh's picture 33-40 levels of 255 darker than the tracer's on the torus, the
+    # part and the rock; 2.7-5 now, the median under 3, the tracer's shadows aside).
+    plotter.set_background(_linear(settings.background))
     plotter.remove_all_lights()
     for light in settings.lights:  # the tracer's lights, as VTK lights
         if light.direction is not None:
@@ -93,11 +97,11 @@ def rasterize(verts: np.ndarray, faces: np.ndarray, camera: Camera,
         vtk_light.diffuse_color = tuple(light.color)
         vtk_light.intensity = light.intensity
         plotter.add_light(vtk_light)
-    plotter.add_mesh(mesh, color=_display(settings.base_color()), smooth_shading=True,
+    plotter.add_mesh(mesh, color=_linear(settings.base_color()), smooth_shading=True,
                      ambient=settings.ambient, diffuse=settings.diffuse,
                      specular=settings.specular, specular_power=settings.shininess)
     plotter.camera.clipping_range = _clipping_range(verts, camera)
-    rgb = plotter.screenshot(return_img=True)
+    rgb = linear_to_srgb8(plotter.screenshot(return_img=True).astype(np.float64) / 255.0)
     # -z in camera space, NaN for background (the far plane), converted with the range drawn
     depth_z = plotter.get_image_depth(fill_value=np.nan, reset_camera_clipping_range=False)
     plotter.close()
@@ -174,9 +178,9 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return total / np.where(length > 0, length, 1.0)
 
 
-def _display(linear) -> tuple[float, float, float]:
-    """A linear colour as the sRGB triple pyvista expects (the tracer shades in linear light)."""
-    return tuple(float(c) / 255 for c in linear_to_srgb8(np.asarray(linear, dtype=float)))
+def _linear(colour) -> tuple[float, float, float]:
+    """A linear colour for VTK to shade with, clipped to [0, 1]."""
+    return tuple(float(c) for c in np.clip(np.asarray(colour, dtype=float), 0.0, 1.0))
 
 
 def _normal_pass(mesh, normals, camera: Camera) -> np.ndarray:

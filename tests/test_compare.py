@@ -57,6 +57,20 @@ def test_the_background_stays_background_from_the_default_camera():
     assert np.all(edge_band(truth)[raster.hit != truth])
 
 
+def test_the_mesh_is_shaded_in_the_tracers_light():
+    """Both pictures are lit in linear light and encoded to sRGB: given sRGB colours, VTK
+    darkened every slope: the sphere's pixels 40 levels of 255 off on average, now 2.8."""
+    sphere = n.Sphere(radius=0.8)
+    result = sdfmesh.mesh_scene(sphere, resolution=96)
+    settings = RenderSettings(shadows="none", ao=False, reflection_depth=0)
+    traced = Renderer(sphere).render(CAMERA, settings)
+    raster = rasterize(result.vertices, result.faces, CAMERA, settings)
+    both = traced.hit & raster.hit
+    difference = np.abs(traced.rgb.astype(float) - raster.rgb.astype(float))[both]
+    assert difference.mean() < 6
+    assert np.abs(traced.rgb[~traced.hit].astype(float) - raster.rgb[~traced.hit]).mean() < 2
+
+
 def test_hausdorff_shrinks_with_the_voxel_size():
     sphere = n.Sphere(radius=0.8)
     errors = []
