@@ -23,8 +23,10 @@ Curved surfaces: each face of a sphere is flat enough to join its neighbours, so
 the whole sphere joins up into one region far from any plane.  A region too
 curved for the budget by its shape alone is split into caps by its faces'
 normals (cubes in normal space), and a cap still too curved is split again with
-half the spread (_Regions.split_curved); a cap formed again after faces were set
-aside stays inside its cap.  Tens of thousands of caps are triangulated at once
+half the spread (_Regions.split_curved); a face alone in its cap beside a region
+joins that region's cap, and neighbouring caps whose union still fits join in pairs
+(_Regions.merge_caps), so that caps can run along a tube or a fillet; a cap formed
+again after faces were set aside stays inside its cap.  Tens of thousands of caps are triangulated at once
 where they can be (quadrilaterals, a fan for a strictly convex loop, batches for
 the ear clipper), and a region whose fast triangles turn out unsound is tried
 again alone before its faces are set aside.
