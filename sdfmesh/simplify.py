@@ -484,6 +484,13 @@ class _FaceGeometry:
         self.area, self.offset = np.empty(n), np.empty(n)
         for part in _blocks(n):
             self._compute(part)
+        self._area_moment = None
+
+    def area_moment(self):
+        """Per face, coordinate-major (3, F): its area times its centroid (computed once)."""
+        if self._area_moment is None:
+            self._area_moment = self.area * (self.corners(slice(None)).sum(axis=1) / 3.0)
+        return self._area_moment
 
     def corners(self, faces):
         """(3 coords, 3 corners, faces) of the given faces (an index array or a slice)."""
@@ -946,31 +953,25 @@ class _Regions:
         normal = cross[:, pairs[:, 0]] + cross[:, pairs[:, 1]]
         normal /= np.maximum(np.sqrt(np.einsum("kp,kp->p", normal, normal)), 1e-300)
         # The plane's offset: the normal's dot with the area-weighted sum of centroids.
-        centroid = geometry.corners(slice(None)).sum(axis=1) / 3.0
-        moment = np.stack([np.bincount(label, geometry.area * centroid[k], count) for k in range(3)])
+        moment = np.stack([np.bincount(label, geometry.area_moment()[k], count) for k in range(3)])
         area = np.bincount(label, geometry.area, count)
         offset = np.einsum("kp,kp->p", normal, moment[:, pairs[:, 0]] + moment[:, pairs[:, 1]])
         offset /= np.maximum(area[pairs[:, 0]] + area[pairs[:, 1]], 1e-300)
-        # The highest and lowest corner along the normal, over each region's vertices.
+        # The highest and lowest corner along the normal, over each region's vertices:
+        # for pair p, the vertices of a, then of b (segments 2p and 2p + 1).
         region, vertex = self._region_vertices()
         start = np.searchsorted(region, np.arange(count + 1))
-        sizes = (start[1:] - start[:-1])[pairs]  # (P, 2)
-        total = sizes.sum(axis=1)
-        first = np.stack([start[pairs[:, 0]], start[pairs[:, 1]]], 1).ravel()
-        begin = np.repeat(first - (np.cumsum(sizes.ravel()) - sizes.ravel()), sizes.ravel())
-        rows = vertex[begin + np.arange(int(total.sum()))]
-        owner = np.repeat(np.arange(len(pairs)), total)
-        height = np.einsum("kv,kv->v", np.take(normal, owner, axis=1),
-                           np.take(geometry.columns, rows, axis=1))
-        cut = np.concatenate([[0], np.cumsum(total)[:-1]])
+        rows, segment, first = _polygon_rows(start[pairs].ravel(), start[pairs + 1].ravel())
+        height = np.einsum("kv,kv->v", np.take(normal, segment // 2, axis=1),
+                           np.take(geometry.columns, vertex[rows], axis=1))
+        cut = first[0::2]
         deviation = np.maximum(np.maximum.reduceat(height, cut) - offset,
                                offset - np.minimum.reduceat(height, cut))
         # A face of region r is within acos(face_dot_min[r]) of r's normal, which is
         # within acos(normal . n_r) of the union's.
         spread = np.arccos(np.clip(self._min_face_dot()[pairs], -1.0, 1.0))
-        turn = np.arccos(np.clip(np.einsum("pk,kp->p", self.normal[pairs[:, 0]], normal), -1, 1))
-        turn_b = np.arccos(np.clip(np.einsum("pk,kp->p", self.normal[pairs[:, 1]], normal), -1, 1))
-        worst = np.maximum(spread[:, 0] + turn, spread[:, 1] + turn_b)
+        turn = np.arccos(np.clip(np.einsum("pik,kp->pi", self.normal[pairs], normal), -1.0, 1.0))
+        worst = (spread + turn).max(axis=1)
         in_error = np.maximum(self.in_error[pairs[:, 0]], self.in_error[pairs[:, 1]])
         fits = in_error + 2.0 * deviation <= self._budget
         return deviation, fits & (np.cos(np.minimum(worst, np.pi)) >= MIN_NORMAL_DOT)
