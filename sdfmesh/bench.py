@@ -13,6 +13,7 @@ Methods (every sdfmesh method includes writing a GLB, as `sdfmesh mesh -o x.glb`
   sdfmesh+own      the same, the certificate alone (no manifold3d)
   sdfmesh+project  the default, then vertices projected onto the surface
   sdfmesh+sharp    the default with --sharp: edges and corners from Hermite data
+  sdfmesh+sharp+refine  --sharp --refine: then split where the faces stand off the surface
   sdfmesh+sharp+tol  --sharp --tolerance 0.25vox: then simplified within a quarter voxel
   dense            every brick sampled, no pruning (the same triangles)
   skimage+strict   the previous pipeline's parts: scikit-image's marching cubes, the
@@ -41,18 +42,19 @@ SCENES = {  # label, example file, overrides
     "mandelbulb": ("Mandelbulb p=8", "mandelbulb.toml", []),
     "part": ("CSG part", "part.toml", []),
 }
-METHODS = ("sdfmesh", "sdfmesh+own", "sdfmesh+project", "sdfmesh+sharp", "sdfmesh+sharp+tol",
-           "dense", "skimage+strict", "numpy+skimage", "fogleman-sdf")
+METHODS = ("sdfmesh", "sdfmesh+own", "sdfmesh+project", "sdfmesh+sharp", "sdfmesh+sharp+refine",
+           "sdfmesh+sharp+tol", "dense", "skimage+strict", "numpy+skimage", "fogleman-sdf")
 OPTIONS = {  # mesh_scene's options for each sdfmesh method
     "sdfmesh": {},
     "sdfmesh+own": {"check": "own"},
     "sdfmesh+project": {"project": True},
     "sdfmesh+sharp": {"sharp": True},
+    "sdfmesh+sharp+refine": {"sharp": True, "refine": True},
     "sdfmesh+sharp+tol": {"sharp": True, "tolerance": "0.25vox"},
     "dense": {"method": "dense"},
     "skimage+strict": {"mesher": "skimage", "check": "strict"},
 }
-STAGES = ("sample", "mesh", "sharp", "certify", "weld", "simplify", "validate", "export")
+STAGES = ("sample", "mesh", "sharp", "certify", "weld", "refine", "simplify", "validate", "export")
 BASELINES = ("numpy+skimage", "fogleman-sdf")  # driven by the slow NumPy reference
 RESOLUTIONS = (64, 128, 256)
 QUICK_RESOLUTIONS = (48, 96)

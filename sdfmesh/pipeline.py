@@ -135,6 +135,10 @@ class _Stopwatch:
 
 
 CHECKS = ("full", "own", "strict")
+# --sharp's faces are split where they stand more than this off the surface (voxels):
+# under half the 0.05 voxel that sharp meshes are held to, since a face's inside can
+# bend away from its split edges' midpoints by about as much again.
+REFINE_VOXELS = 0.02
 
 
 def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: str | None = None,
@@ -144,7 +148,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
                method: str = "auto", project: bool = False, mesher: str = "flying-edges",
                threads: int | None = None, check: str | None = None,
                brick: int = bricks.BRICK, client=None, stream_to=None,
-               sharp: bool = False, tolerance: float | str | None = None) -> MeshResult:
+               sharp: bool = False, tolerance: float | str | None = None,
+               refine: bool = False) -> MeshResult:
     """Mesh a scene (or a bare node tree) and check the result.
 
     The grid is meshed in bricks of `brick` cells, streamed (only one brick of
@@ -166,7 +171,10 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     brick and is never held whole (the result has no vertices; result.write(stream_to)
     makes the file the target once the certificate has passed; manifold3d, which
     needs the whole mesh, does not run).  sharp: give the solid's edges and corners
-    back from the SDF's gradients (sdfmesh/sharp.py); Flying Edges only.
+    back from the SDF's gradients (sdfmesh/sharp.py); Flying Edges only.  refine (with
+    sharp): where the sharp mesh's faces stand more than REFINE_VOXELS off the surface
+    (a groove or a rounding tighter than two voxels), split them and move the new
+    vertices onto it (sdfmesh/refine.py).
     tolerance: simplify the mesh within this distance (scene units, or "0.25vox" in
     voxels; sdfmesh/simplify.py): each brick with its seams kept, then the whole mesh;
     the topology is kept, and the report gives the distance measured afterwards.
@@ -183,6 +191,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if sharp and mesher != "flying-edges":
         raise UsageError("--sharp: needs --mesher flying-edges (one vertex per grid edge), "
                          f"got {mesher!r}")
+    if refine:
+        _check_refinable(sharp, tolerance, project, stream_to)
     if stream_to is not None:
         _check_streamable(stream_to, project, remove_specks, check, mesher)
     if threads is not None and threads < 1:
@@ -255,6 +265,14 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     with watch.stage("clean"):
         verts, faces, topology, specks_removed, flipped = _clean(
             streamed, evaluator, grid, speck_volume, remove_specks, project, warnings)
+    refined = None
+    if refine:
+        progress.stage("refining")
+        with watch.stage("refine"):
+            verts, faces, refined = _refine(verts, faces, root, runtime, generated, grid.h)
+        if refined["rounds"]:
+            topology = None  # the certificate speaks of other triangles: the general check runs
+        warnings.extend(_refine_warnings(refined))
     simplified = None
     if tolerance and sink is None:
         progress.stage("simplifying")
@@ -263,13 +281,18 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         topology = None  # the certificate speaks of other triangles: the general check runs
     progress.stage("checking")
     with watch.stage("validate"):
-        changed = project or specks_removed or simplified  # the bricks' measures no longer hold
+        changed = (project or specks_removed or simplified  # the bricks' measures no longer hold
+                   or (refined and refined["rounds"]))
         back = (None if simplified is None
                 else _meshed_surface_to_mesh(streamed.surface_sample, verts, faces))
         geometry = (worker.certifier.geometry(verts, faces, plan_.centre) if changed
                     else streamed.geometry)
         mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
                                                 check, memory)
+        if refined and refined["rounds"]:
+            _check_kept_topology(mesh_check, {**refined, "genus_before": streamed.topology.genus,
+                                              "components_before": streamed.topology.components},
+                                 "refinement")
         if simplified is not None:
             _check_kept_topology(mesh_check, simplified)
             simplified.update(_distances_after(root, evaluator, verts, faces, back,
@@ -297,6 +320,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         "sharp": streamed.sharp if sharp else None,
         "tolerance": tolerance,
         "simplified": simplified,
+        "refined": refined,
         "flipped_by_projection": flipped,
         "bricks": {"total": streamed.bricks, "sampled": streamed.bricks_sampled,
                    "meshed": streamed.bricks_meshed, "cells": brick, "sub_cells": plan_.sub},
@@ -371,12 +395,25 @@ def _simplify_whole(verts, faces, streamed, tolerance):
             np.ascontiguousarray(out.faces, dtype=np.int32), info)
 
 
-def _check_kept_topology(check, simplified):
-    """The simplified mesh, counted afresh, must have the certified mesh's genus and parts."""
-    for name, before, after in (("genus", simplified["genus_before"], check.genus),
-                                ("parts", simplified["components_before"], check.components)):
+def _check_kept_topology(check, changed, by="simplification"):
+    """The changed mesh, counted afresh, must have the certified mesh's genus and parts."""
+    for name, before, after in (("genus", changed["genus_before"], check.genus),
+                                ("parts", changed["components_before"], check.components)):
         if before is not None and before != after:
-            check.problems.append(f"simplification changed the {name} from {before} to {after}")
+            check.problems.append(f"{by} changed the {name} from {before} to {after}")
+
+
+def _refine(verts, faces, root, runtime, generated, voxel):
+    """The sharp mesh split where it stands off the surface (sdfmesh/refine.py), with
+    distances from the float64 kernels: the threshold is hundredths of a voxel."""
+    from .refine import refine
+
+    exact = Evaluator(root, precision="double", runtime=runtime, generated=generated)
+    out = refine(verts, faces, exact.points, root.lipschitz(), voxel, REFINE_VOXELS * voxel)
+    if not out.info["rounds"]:
+        return verts, faces, out.info
+    return (np.ascontiguousarray(out.vertices, dtype=np.float32),
+            np.ascontiguousarray(out.faces, dtype=np.int32), out.info)
 
 
 def _meshed_surface_to_mesh(before, verts, faces):
@@ -415,6 +452,36 @@ def _bounds(verts, sink):
     if sink is not None:
         return [sink.low.tolist(), sink.high.tolist()]
     return [verts.min(axis=0).tolist(), verts.max(axis=0).tolist()] if len(verts) else None
+
+
+def _refine_warnings(info) -> list[str]:
+    out = []
+    if info["stopped_by_growth"]:
+        out.append(f"refinement stopped after {info['rounds']} rounds: the next would have made "
+                   "the mesh more than twice its size")
+    left = info["edges_still_off"] + info["vertices_still_off"]
+    if left:
+        out.append(f"refinement left {info['edges_still_off']} edges and "
+                   f"{info['vertices_still_off']} vertices more than "
+                   f"{info['threshold_voxels']:g} voxel off the surface, where a move would "
+                   "have turned a face over or through another, or where the detail is finer "
+                   "than the grid; a higher --resolution resolves them")
+    return out
+
+
+def _check_refinable(sharp, tolerance, project, stream_to):
+    if not sharp:
+        raise UsageError("--refine: needs --sharp (it splits faces where they leave the surface; "
+                         "marching cubes' chamfers leave it along every edge)")
+    if tolerance:
+        raise UsageError("--refine and --tolerance: choose one (simplifying within T undoes "
+                         "refining to hundredths of a voxel)")
+    if project:
+        raise UsageError("--refine and --project: choose one (refining moves vertices onto the "
+                         "surface, where that turns no face over)")
+    if stream_to is not None:
+        raise UsageError("--refine needs the whole mesh in memory, which a streamed mesh (--dask) "
+                         "never is")
 
 
 def _check_streamable(path, project, remove_specks, check, mesher):

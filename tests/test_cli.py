@@ -73,6 +73,8 @@ def test_a_mesh_that_fails_validation_is_not_written(tmp_path, monkeypatch, caps
     (["--resolution", "2"], "--resolution must be >= 8, got 2"),
     (["--resolution", "100000"], "memory budget"),
     (["--max-memory", "lots"], "--max-memory: expected a size"),
+    (["--refine"], "--refine: needs --sharp"),
+    (["--sharp", "--refine", "--tolerance", "0.25vox"], "--refine and --tolerance: choose one"),
 ])
 def test_bad_flags_exit_2_with_the_field(args, message, tmp_path, capsys):
     code = run("mesh", EXAMPLES / "menger.toml", "-o", tmp_path / "m.glb", *args)

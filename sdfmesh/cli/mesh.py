@@ -38,6 +38,10 @@ def add_parser(subparsers):
     m.add_argument("--sharp", action="store_true",
                    help="give the solid's edges and corners back (Hermite data: the SDF's "
                         "gradients at the crossings) instead of marching cubes' chamfers")
+    m.add_argument("--refine", action="store_true",
+                   help="with --sharp: split the faces that stand more than 0.02 voxel off the "
+                        "surface (roundings and grooves tighter than two voxels) and move the "
+                        "new vertices onto it; no face turns over or passes through another")
     m.add_argument("--tolerance", metavar="T|Nvox",
                    help="simplify the mesh within this distance (scene units, or e.g. 0.25vox "
                         "in voxels), keeping its topology: flat faces become few triangles")
@@ -80,7 +84,7 @@ def run(args) -> int:
                             remove_specks=args.remove_specks, method=args.method,
                             project=args.project, mesher=args.mesher, threads=args.threads,
                             check=args.check, client=client, sharp=args.sharp,
-                            tolerance=args.tolerance,
+                            refine=args.refine, tolerance=args.tolerance,
                             stream_to=_streamed_output(client, out, args))
     finally:
         if client is not None and args.dask.startswith("local:"):

@@ -1,0 +1,413 @@
+"""Refine a sharp mesh where its faces stand off the surface (--refine).
+
+One vertex per cell cannot follow a surface that bends within a cell: a groove
+whose radius is under two voxels, a rounded edge, a fillet.  There the chords
+between the cells' vertices stand a tenth of a voxel or more off f = 0, while
+flat faces and the creases that --sharp recovers are exact.
+
+This pass splits each edge whose midpoint is farther than a threshold from the
+surface, moves the new vertex onto f = 0 (Newton steps along the gradient), and
+splits each face by the pattern of its split edges (one, two or three).  Every
+edge is split for both of its faces, so the mesh stays closed and manifold with
+the same genus; a vertex that is itself off the surface is moved onto it too.
+This repeats for a few rounds, each halving the edges that are still off.
+
+Nothing may fold.  A move that would turn a face more than 78 degrees from the
+face it came from, or make a face pass through another, is halved, then
+quartered, then taken back: the new vertex stays on the edge it split, where
+it changes nothing.  So refining can leave a place as it was, never worse; the
+report counts what it left (a sheet of material thinner than a voxel, which the
+grid never saw, is one such place).
+
+Only faces near the ones that are off are touched (a band two vertex rings
+wide, whose outer edges are never split), so a flat sponge of millions of faces
+costs one evaluation per face and is given back unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import project_to_surface, triangle_cross
+
+ROUNDS = 4          # each round halves the edges still off: a voxel edge becomes 1/16 at most
+SHORTEST = 1 / 16   # voxels: edges this short are never split again
+CHUNK = 1 << 20     # faces whose centroids are measured at once
+MOST_CELLS = 64     # a face's box in more cells of the crossing search than this is wide
+GROWTH = 2.0        # the refined mesh has at most this many times the faces it started with
+CROSSING_PASSES = 4  # a move that makes faces cross: half of it, a quarter, then none
+GUARD_PASSES = 3    # a move that turns a face: half of it, a quarter, then none
+MIN_TURN_COSINE = 0.2  # a face may turn up to 78 degrees from the face it came from
+
+
+@dataclass
+class Refined:
+    vertices: np.ndarray
+    faces: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: float,
+           threshold: float) -> Refined:
+    """Split the faces of (verts, faces) that stand more than `threshold` (scene units)
+    off f = 0, where sdf(points (N, 3) float64) -> f (N,)."""
+    surface = _Surface(sdf, lipschitz, voxel)
+    info = {"threshold_voxels": threshold / voxel, "faces_before": int(len(faces)),
+            "faces_off": 0, "rounds": 0, "edges_split": 0, "vertices_moved": 0,
+            "moves_taken_back": 0, "moves_undone_for_crossings": 0,
+            "stopped_by_growth": False, "edges_still_off": 0, "vertices_still_off": 0}
+    if not len(faces):
+        return Refined(verts, faces, info)
+    off = _faces_off(verts, faces, surface, threshold)
+    info["faces_off"] = int(np.count_nonzero(off))
+    if not info["faces_off"]:
+        return Refined(verts, faces, info)  # as given: nothing to refine
+    verts = np.asarray(verts, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    band = _band(faces, off, len(verts))
+    kept, work = faces[~band], faces[band]
+    frozen = _boundary_keys(work, len(verts))  # shared with faces outside the band
+    # what the band's faces could reach: vertices move a voxel a round at most
+    near = _near_band(verts, kept, work, (ROUNDS + 2) * voxel)
+    origin = _unit(_normals(verts, work))  # each face's plane before refining
+    budget = int(GROWTH * len(faces)) - len(kept)
+    for _ in range(ROUNDS):
+        step = _Round(verts, work, surface, threshold, frozen, near)
+        if not step.any():
+            break
+        if step.faces_after() > budget:
+            info["stopped_by_growth"] = True
+            break
+        verts, work, origin = step.apply(origin, info)
+        info["rounds"] += 1
+    else:
+        step = _Round(verts, work, surface, threshold, frozen, near)
+    info["edges_still_off"] = int(np.count_nonzero(step.off))  # midpoints over the threshold
+    info["vertices_still_off"] = int(len(step.move))
+    out = np.vstack([kept, work]).astype(np.int32)
+    info["faces_after"] = int(len(out))
+    return Refined(verts, out, info)
+
+
+class _Surface:
+    """Distances to f = 0 (|f| / L) and projections onto it."""
+
+    def __init__(self, sdf, lipschitz, voxel):
+        self.sdf, self.lipschitz, self.voxel = sdf, lipschitz, voxel
+
+    def distance(self, p):
+        return np.abs(self.sdf(p)) / self.lipschitz
+
+    def project(self, p):
+        return project_to_surface(self.sdf, p, steps=4, eps=1e-3 * self.voxel,
+                                  max_move=self.voxel)
+
+
+def _faces_off(verts, faces, surface, threshold) -> np.ndarray:
+    """Faces whose centroid is over half the threshold off, or with a vertex over it."""
+    vertex_off = surface.distance(verts) > threshold
+    off = vertex_off[faces].any(axis=1)
+    for start in range(0, len(faces), CHUNK):  # in chunks: the centroids of 12 M faces take 0.4 GB
+        rows = faces[start:start + CHUNK]
+        centroid = (verts[rows[:, 0]] + verts[rows[:, 1]] + verts[rows[:, 2]]) / 3
+        off[start:start + CHUNK] |= surface.distance(centroid) > 0.5 * threshold
+    return off
+
+
+def _band(faces, off, n_vertices) -> np.ndarray:
+    """The faces within two vertex rings of the faces that are off."""
+    near = np.zeros(n_vertices, bool)
+    near[faces[off].ravel()] = True
+    for _ in range(2):
+        touching = near[faces].any(axis=1)
+        near[faces[touching].ravel()] = True
+    return near[faces].any(axis=1)
+
+
+def _near_band(verts, kept, band, reach) -> np.ndarray:
+    """The faces of `kept` whose centroids lie within `reach` of a band face's centroid
+    or somewhat farther (cells of `reach` and their neighbours): the only ones that the
+    band's vertices, which move less than `reach` in all, can pass through."""
+    def cells(rows):
+        centroid = (verts[rows[:, 0]] + verts[rows[:, 1]] + verts[rows[:, 2]]) / 3
+        return np.floor(centroid / reach).astype(np.int64)
+
+    band_cells = cells(band)
+    shifts = np.array(np.meshgrid(*[(-1, 0, 1)] * 3, indexing="ij")).reshape(3, -1).T
+    low = band_cells.min(axis=0) - 1
+    size = band_cells.max(axis=0) + 2 - low
+
+    def packed(c):
+        return ((c[:, 0] - low[0]) * size[1] + (c[:, 1] - low[1])) * size[2] + (c[:, 2] - low[2])
+
+    reached = np.unique(np.concatenate([packed(band_cells + shift) for shift in shifts]))
+    kept_cells = cells(kept)
+    inside = np.all((kept_cells >= low) & (kept_cells < low + size), axis=1)
+    near = np.zeros(len(kept), bool)
+    near[inside] = np.isin(packed(kept_cells[inside]), reached)
+    return kept[near]
+
+
+def _edge_keys(faces, n_vertices) -> np.ndarray:
+    """(F, 3) int64: edge k of each face, (v_k, v_k+1), as one number, either direction."""
+    a, b = faces, np.roll(faces, -1, axis=1)
+    return np.minimum(a, b) * n_vertices + np.maximum(a, b)
+
+
+def _boundary_keys(faces, n_vertices) -> tuple[np.ndarray, int]:
+    keys, counts = np.unique(_edge_keys(faces, n_vertices), return_counts=True)
+    return keys[counts == 1], n_vertices
+
+
+class _Round:
+    """One round: which edges split and which vertices move, and the faces after."""
+
+    def __init__(self, verts, faces, surface, threshold, frozen, near):
+        self.verts, self.faces, self.surface, self.near = verts, faces, surface, near
+        frozen_keys, frozen_n = frozen
+        n = len(verts)
+        keys = _edge_keys(faces, n)
+        self.edges, self.edge_of = np.unique(keys, return_inverse=True)
+        self.edge_of = self.edge_of.reshape(-1, 3)
+        a, b = self.edges // n, self.edges % n
+        self.mid = 0.5 * (verts[a] + verts[b])
+        length = np.linalg.norm(verts[a] - verts[b], axis=1)
+        frozen_here = np.isin(_rekey(self.edges, n, frozen_n), frozen_keys)
+        self.off = surface.distance(self.mid) > threshold
+        self.split = self.off & ~frozen_here & (length > SHORTEST * surface.voxel)
+        used = np.unique(faces)
+        on_border = np.zeros(n, bool)
+        on_border[np.concatenate([a[frozen_here], b[frozen_here]])] = True
+        vertex_off = np.zeros(n, bool)
+        vertex_off[used] = surface.distance(verts[used]) > threshold
+        self.move = np.flatnonzero(vertex_off & ~on_border)
+
+    def any(self) -> bool:
+        return bool(self.split.any() or len(self.move))
+
+    def faces_after(self) -> int:
+        count = self.split[self.edge_of].sum(axis=1)
+        return int(len(self.faces) + count.sum())  # 1, 2 or 3 splits: 2, 3 or 4 faces
+
+    def apply(self, origin, info):
+        n = len(self.verts)
+        split_ids = np.flatnonzero(self.split)
+        new_id = np.full(len(self.edges), -1, np.int64)
+        new_id[split_ids] = n + np.arange(len(split_ids))
+        start = np.vstack([self.verts, self.mid[split_ids]])
+        target = start.copy()
+        moving = np.concatenate([self.move, n + np.arange(len(split_ids))])
+        target[moving] = self._onto_surface(start[moving])
+        faces, parent = _split_faces(self.faces, new_id[self.edge_of], start)
+        origin = origin[parent]
+        verts, back = _guard(start, target, faces, origin, moving)
+        verts, crossed = _uncross(start, verts, faces, self.near, moving)
+        info["moves_undone_for_crossings"] += crossed
+        info["edges_split"] += int(len(split_ids))
+        info["vertices_moved"] += int(np.any(verts[self.move] != start[self.move], axis=1).sum())
+        info["moves_taken_back"] += back
+        return verts, faces, origin
+
+    def _onto_surface(self, p):
+        """Projected onto f = 0 (Newton steps along the gradient); a point whose steps did
+        not bring it nearer (they can go back and forth across a crease) stays put."""
+        q = self.surface.project(p)
+        worse = self.surface.distance(q) >= self.surface.distance(p)
+        q[worse] = p[worse]
+        return q
+
+
+def _rekey(keys, n_now, n_then):
+    """Edge keys made with n_now vertices, written as they were with n_then (the band's
+    vertices keep their numbers; new ones come after them, so no old edge's key is lost)."""
+    lo, hi = keys // n_now, keys % n_now
+    return np.where(hi < n_then, lo * n_then + hi, -1)
+
+
+def _split_faces(faces, mid, verts) -> tuple[np.ndarray, np.ndarray]:
+    """Each face split by the pattern of its split edges; mid[f, k] is the new vertex on
+    edge k (v_k, v_k+1) of face f, or -1.  Returns the faces (counter-clockwise order
+    kept) and the face each came from."""
+    count = (mid >= 0).sum(axis=1)
+    whole = np.flatnonzero(count == 0)
+    out, parent = [faces[whole]], [whole]
+
+    def add(rows, *children):
+        for child in children:
+            out.append(np.stack(child, axis=1))
+            parent.append(rows)
+
+    one = np.flatnonzero(count == 1)  # turned so that the split is on edge 0 (a, b)
+    k = np.argmax(mid[one] >= 0, axis=1)
+    a, b, c = faces[one[:, None], (k[:, None] + np.arange(3)) % 3].T
+    m = mid[one, k]
+    add(one, (a, m, c), (m, b, c))
+    two = np.flatnonzero(count == 2)  # turned so that edge 2 (c, a) is the one left whole
+    turn = (np.argmax(mid[two] < 0, axis=1)[:, None] + 1 + np.arange(3)) % 3
+    a, b, c = faces[two[:, None], turn].T
+    m0, m1 = mid[two[:, None], turn[:, :2]].T
+    short = (np.linalg.norm(verts[a] - verts[m1], axis=1)
+             <= np.linalg.norm(verts[m0] - verts[c], axis=1))  # the quad's shorter diagonal
+    add(two, (m0, b, m1))
+    add(two[short], (a[short], m0[short], m1[short]), (a[short], m1[short], c[short]))
+    add(two[~short], (a[~short], m0[~short], c[~short]), (m0[~short], m1[~short], c[~short]))
+    three = np.flatnonzero(count == 3)
+    a, b, c = faces[three].T
+    m0, m1, m2 = mid[three].T
+    add(three, (a, m0, m2), (m0, b, m1), (m2, m1, c), (m0, m1, m2))
+    return np.vstack(out), np.concatenate(parent)
+
+
+def _guard(start, target, faces, origin, moving) -> tuple[np.ndarray, int]:
+    """Vertices moved from `start` toward `target`, as far as no face they touch turns
+    more than acos(MIN_TURN_COSINE) from the plane of the face it came from (`origin`,
+    unit normals of the mesh before refining).  A vertex of a face that would turn makes
+    half its move, then a quarter, then none.  Returns the vertices and how many made
+    no move."""
+    share = np.zeros(len(start))  # how much of its move each vertex makes
+    share[moving] = 1.0
+    verts = start + share[:, None] * (target - start)
+    for attempt in range(GUARD_PASSES + 1):
+        touched = np.flatnonzero((share[faces] > 0).any(axis=1))
+        turned = touched[_turned(verts, faces[touched], origin[touched])]
+        if not len(turned):
+            break
+        undo = np.unique(faces[turned].ravel())
+        undo = undo[share[undo] > 0]
+        share[undo] = 0.5 * share[undo] if attempt < GUARD_PASSES - 1 else 0.0
+        verts[undo] = start[undo] + share[undo, None] * (target[undo] - start[undo])
+    return verts, int(np.count_nonzero(share[moving] == 0))
+
+
+def _turned(verts, faces, origin) -> np.ndarray:
+    normal = _normals(verts, faces)
+    return np.einsum("ij,ij->i", normal, origin) < MIN_TURN_COSINE * np.linalg.norm(normal, axis=1)
+
+
+def _normals(verts, faces) -> np.ndarray:
+    return triangle_cross(verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]])
+
+
+def _unit(v) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+
+
+def _uncross(start, verts, faces, near, moving) -> tuple[np.ndarray, int]:
+    """Vertices that made a face pass through another (of `faces`, or of the unchanged
+    faces `near` them) make half their move, then none, until no face does: a vertex at
+    its start lies on the face it split, or where it was, the mesh before this round,
+    which had no crossing.  Returns the vertices and how many went back."""
+    moved = np.zeros(len(verts), bool)
+    moved[moving] = np.any(verts[moving] != start[moving], axis=1)
+    changed = moved.copy()  # only faces that changed can cross anew
+    every = np.vstack([faces, near])  # the band's faces first: their rows are the same
+    back = 0
+    for attempt in range(CROSSING_PASSES + 1):
+        hit = crossing_faces(verts, every, np.flatnonzero(changed[faces].any(axis=1)))
+        undo = np.unique(every[hit].ravel())
+        undo = undo[moved[undo]]
+        if not len(undo):
+            break
+        if attempt == CROSSING_PASSES:  # still crossing: the whole round's moves go back
+            undo = np.flatnonzero(moved)
+        if attempt < CROSSING_PASSES - 1:  # half the move first, then none
+            verts[undo] = 0.5 * (start[undo] + verts[undo])
+        else:
+            verts[undo] = start[undo]
+            moved[undo] = False
+            back += len(undo)
+        changed[:] = False
+        changed[undo] = True
+    return verts, back
+
+
+def crossing_faces(verts, faces, among) -> np.ndarray:
+    """The faces of `among` (indices) that pass through another face or that another
+    face passes through: an edge properly crossing the other's inside, the two sharing
+    no vertex."""
+    if not len(among):
+        return among
+    x, y, z = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    low, high = np.minimum(np.minimum(x, y), z), np.maximum(np.maximum(x, y), z)
+    first, second = _meeting_boxes(low, high, among)
+    size = float((high - low).max())  # volumes under 1e-12 size^3 count as zero
+    hit = np.zeros(len(first), bool)
+    for one, other in ((first, second), (second, first)):
+        for k in range(3):
+            a, b = faces[one, k], faces[one, (k + 1) % 3]
+            tri = faces[other]
+            hit |= _edge_through(verts[a], verts[b], verts[tri[:, 0]], verts[tri[:, 1]],
+                                 verts[tri[:, 2]], size) & ~(
+                (tri == a[:, None]).any(axis=1) | (tri == b[:, None]).any(axis=1))
+    return np.unique(np.concatenate([first[hit], second[hit]]))
+
+
+def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:
+    """(face of `among`, other face) pairs whose boxes (low, high) meet.  Each box is
+    entered in every cell of a uniform grid that it overlaps (cells as wide as the median
+    box, so a box is in a few); boxes that meet share a cell, and only boxes in the same
+    cell are compared."""
+    asked = np.zeros(len(low), bool)
+    asked[among] = True
+    size = max(float(np.median((high - low).max(axis=1))), 1e-300)
+    first_cell = np.floor(low / size).astype(np.int64)
+    span = np.floor(high / size).astype(np.int64) - first_cell + 1
+    count = span.prod(axis=1)
+    wide = np.flatnonzero(count > MOST_CELLS)  # rare: paired by their boxes alone
+    count[wide] = 0
+    face = np.repeat(np.arange(len(low)), count)
+    rank = np.arange(len(face)) - np.repeat(np.cumsum(count) - count, count)
+    nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
+    cell = first_cell[face] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)], axis=1)
+    cell -= cell.min(axis=0)
+    extent = cell.max(axis=0) + 1
+    key = (cell[:, 0] * extent[1] + cell[:, 1]) * extent[2] + cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], face[order]
+    group_start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    group_size = np.diff(np.r_[group_start, len(key)])
+    position = np.arange(len(key))
+    later = np.repeat(group_start + group_size, group_size) - position - 1  # after it, same cell
+    first = np.repeat(position, later)
+    second = first + 1 + (np.arange(len(first)) - np.repeat(np.cumsum(later) - later, later))
+    first, second = face[first], face[second]
+    keep = (asked[first] | asked[second]) & (first != second)
+    first, second = first[keep], second[keep]
+    meet = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
+    wide_first, wide_second = _pairs_with_wide(low, high, asked, wide)
+    return np.r_[first[meet], wide_first], np.r_[second[meet], wide_second]
+
+
+def _pairs_with_wide(low, high, asked, wide, chunk=64):
+    """(wide face, other face) pairs whose boxes meet, one of the two asked about."""
+    first, second = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for start in range(0, len(wide), chunk):
+        rows = wide[start:start + chunk]
+        meet = np.all((low[rows, None] <= high[None]) & (low[None] <= high[rows, None]), axis=2)
+        i, j = np.nonzero(meet)
+        keep = (asked[rows[i]] | asked[j]) & (rows[i] != j)
+        first.append(rows[i[keep]])
+        second.append(j[keep])
+    return np.concatenate(first), np.concatenate(second)
+
+
+def _edge_through(p, q, x, y, z, size) -> np.ndarray:
+    """Whether segment p-q passes properly through triangle x-y-z (signed volumes: p and q
+    on either side of its plane, and the segment's line inside its three edges)."""
+    tiny = 1e-12 * size ** 3
+    normal = np.cross(y - x, z - x)
+    sp = np.einsum("ij,ij->i", normal, p - x)
+    sq = np.einsum("ij,ij->i", normal, q - x)
+    result = ((sp > tiny) & (sq < -tiny)) | ((sp < -tiny) & (sq > tiny))
+    rows = np.flatnonzero(result)
+    p, q, x, y, z = p[rows], q[rows], x[rows], y[rows], z[rows]
+    d = q - p
+    s1 = np.einsum("ij,ij->i", np.cross(x - p, y - p), d)
+    s2 = np.einsum("ij,ij->i", np.cross(y - p, z - p), d)
+    s3 = np.einsum("ij,ij->i", np.cross(z - p, x - p), d)
+    inside = (((s1 > tiny) & (s2 > tiny) & (s3 > tiny))
+              | ((s1 < -tiny) & (s2 < -tiny) & (s3 < -tiny)))
+    result[rows] = inside
+    return result

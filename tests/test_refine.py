@@ -1,0 +1,145 @@
+"""--refine: the sharp mesh split where it stands off the surface, held to exact truth.
+
+The groove's distance is the torus's own closed form, not the SDF under test;
+crossings are counted by truth.crossing_pairs, independently of the guard that
+refine.py runs; the split patterns are checked on planted meshes.
+"""
+
+import numpy as np
+import pytest
+
+from sdfmesh import nodes as n
+from sdfmesh import refine as refine_module
+from sdfmesh.geometry import sample_faces
+from sdfmesh.pipeline import mesh_scene, plan
+from sdfmesh.validate import check_mesh, volume_and_area
+
+from truth import crossing_pairs
+
+RESOLUTION = 32
+MAJOR = 0.6
+
+
+def _octahedron():
+    verts = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    faces = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                      [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    return verts, faces
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_every_split_pattern_keeps_the_mesh_closed_and_in_its_planes(seed):
+    """Any set of split edges (linear midpoints): still closed and manifold, genus 0,
+    the same volume, and every new face lies in the plane of the face it came from."""
+    verts, faces = _octahedron()
+    rng = np.random.default_rng(seed)
+    keys = refine_module._edge_keys(faces, len(verts))
+    edges, edge_of = np.unique(keys, return_inverse=True)
+    edge_of = edge_of.reshape(-1, 3)
+    split = rng.random(len(edges)) < (seed + 1) / 13
+    new_id = np.where(split, len(verts) + np.cumsum(split) - 1, -1)
+    a, b = edges // len(verts), edges % len(verts)
+    grown = np.vstack([verts, 0.5 * (verts[a] + verts[b])[split]])
+    out, parent = refine_module._split_faces(faces, new_id[edge_of], grown)
+    assert len(out) == len(faces) + split[edge_of].sum()
+    check = check_mesh(grown.astype(np.float32), out.astype(np.int32), use_manifold3d=False)
+    assert check.watertight and check.manifold and check.genus == 0 and check.misoriented_edges == 0
+    assert volume_and_area(grown, out)[0] == pytest.approx(volume_and_area(verts, faces)[0])
+    normal = refine_module._unit(refine_module._normals(grown, out))
+    origin = refine_module._unit(refine_module._normals(verts, faces))[parent]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", normal, origin), 1.0, atol=1e-12)
+
+
+def test_a_move_that_would_turn_a_face_over_is_shortened_or_taken_back():
+    """A planted fold: the centre of a flat fan pushed past its rim.  Every face must stay
+    within the turn limit of its plane; the centre makes part of its move or none."""
+    angles = np.linspace(0, 2 * np.pi, 7)[:-1]
+    rim = np.stack([np.cos(angles), np.sin(angles), np.zeros(6)], axis=1)
+    start = np.vstack([[0.0, 0.0, 0.0], rim])
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)])
+    target = start.copy()
+    target[0] = [1.6, 0.0, 0.3]  # beyond the rim vertex at (1, 0, 0)
+    origin = refine_module._unit(refine_module._normals(start, faces))
+    verts, back = refine_module._guard(start, target, faces, origin, np.array([0]))
+    normal = refine_module._unit(refine_module._normals(verts, faces))
+    assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
+    moved = np.linalg.norm(verts[0] - start[0])
+    assert moved < np.linalg.norm(target[0] - start[0])
+    assert back == (1 if moved == 0 else 0)
+
+
+def test_faces_that_pass_through_each_other_are_found():
+    """Two planted triangles, one edge of the first through the second's inside; then
+    the same pair moved apart, and a pair that only shares a vertex."""
+    verts = np.array([[0, 0, -1], [0, 0, 1], [1, 1, 1],             # crosses z = 0 at the origin
+                      [-1, -1, 0], [2, -1, 0], [-1, 2, 0],          # in z = 0, round the origin
+                      [5, 5, 5], [6, 5, 5], [5, 6, 5]], float)      # far away
+    faces = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
+    found = refine_module.crossing_faces(verts, faces, np.array([0]))
+    assert sorted(found.tolist()) == [0, 1]
+    apart = verts.copy()
+    apart[:3, 2] += 3.0
+    assert len(refine_module.crossing_faces(apart, faces, np.array([0, 1, 2]))) == 0
+    touching = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [-1, 0, 0.5], [0, -1, 0.5]],
+                        float)
+    assert len(refine_module.crossing_faces(touching, np.array([[0, 1, 2], [3, 4, 5]]),
+                                            np.array([0, 1]))) == 0
+
+
+def _grooved_block():
+    """A block with a ring groove of 1.5 voxels' radius across its top: chords between
+    one vertex per cell stand well off so tight a tube."""
+    block = n.Box(size=(2.0, 1.0, 2.0))
+    minor = 1.5 * plan(block, RESOLUTION).h
+    groove = n.Translate(n.Torus(major_radius=MAJOR, minor_radius=minor), offset=(0.0, 0.5, 0.0))
+    return n.Difference(block, groove), minor
+
+
+def _groove_floor_error(result, minor):
+    """Distance (voxels) to the torus, from its closed form, at the mesh's vertices and
+    face samples on the groove's floor (below half its depth: its rims are creases)."""
+    h = result.report["voxel_size"]
+    v = result.vertices.astype(np.float64)
+    q = np.vstack([v, sample_faces(v, result.faces, 50_000, seed=2)]) - [0.0, 0.5, 0.0]
+    d = np.hypot(np.hypot(q[:, 0], q[:, 2]) - MAJOR, q[:, 1]) - minor
+    floor = (q[:, 1] < -0.5 * minor) & (np.abs(d) < 0.75 * h)
+    return np.abs(d[floor]) / h
+
+
+@pytest.mark.device
+def test_a_tight_groove_comes_within_a_twentieth_of_a_voxel():
+    node, minor = _grooved_block()
+    sharp = mesh_scene(node, resolution=RESOLUTION, sharp=True)
+    refined = mesh_scene(node, resolution=RESOLUTION, sharp=True, refine=True)
+    before, after = _groove_floor_error(sharp, minor), _groove_floor_error(refined, minor)
+    assert before.max() > 0.1  # the premise: one vertex per cell cannot follow the groove
+    assert after.max() < 0.05
+    assert refined.report["refined"]["edges_split"] > 0
+    assert refined.check.watertight and refined.check.manifold
+    assert (refined.check.genus, refined.check.components) == (sharp.check.genus,
+                                                               sharp.check.components)
+    assert crossing_pairs(refined.vertices, refined.faces, refined.report["voxel_size"]) == []
+
+
+@pytest.mark.device
+def test_flat_faces_and_their_edges_are_left_as_they_are():
+    """The sponge's faces and the creases that --sharp gives back are exact: nothing
+    stands off, so the mesh comes back unchanged, still with its certificate."""
+    sharp = mesh_scene(n.Menger(level=2), resolution=40, sharp=True)
+    refined = mesh_scene(n.Menger(level=2), resolution=40, sharp=True, refine=True)
+    assert refined.report["refined"]["faces_off"] == 0
+    np.testing.assert_array_equal(refined.faces, sharp.faces)
+    np.testing.assert_array_equal(refined.vertices, sharp.vertices)
+    assert "marching-cubes certificate" in refined.check.checks
+
+
+@pytest.mark.parametrize("options, message", [
+    ({}, "needs --sharp"),
+    ({"sharp": True, "tolerance": "0.25vox"}, "choose one"),
+    ({"sharp": True, "project": True}, "choose one"),
+])
+def test_refine_without_what_it_needs_is_refused(options, message):
+    from sdfmesh.errors import UsageError
+
+    with pytest.raises(UsageError, match=message):
+        mesh_scene(n.Sphere(radius=0.5), resolution=16, refine=True, **options)
