@@ -457,8 +457,9 @@ def _bounds(verts, sink):
 def _refine_warnings(info) -> list[str]:
     out = []
     if info["stopped_by_growth"]:
-        out.append(f"refinement stopped after {info['rounds']} rounds: the next would have made "
-                   "the mesh more than twice its size")
+        out.append(f"refinement stopped after {info['rounds']} rounds: the next would have grown "
+                   "the mesh by more than 60%, or to more than twice its size (detail finer than "
+                   "the grid, nearly everywhere)")
     left = info["edges_still_off"] + info["vertices_still_off"]
     if left:
         out.append(f"refinement left {info['edges_still_off']} edges and "

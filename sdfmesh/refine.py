@@ -26,6 +26,7 @@ costs one evaluation per face and is given back unchanged.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,8 +38,9 @@ SHORTEST = 1 / 16   # voxels: edges this short are never split again
 CHUNK = 1 << 20     # faces whose centroids are measured at once
 MOST_CELLS = 64     # a face's box in more cells of the crossing search than this is wide
 GROWTH = 2.0        # the refined mesh has at most this many times the faces it started with
-CROSSING_PASSES = 4  # a move that makes faces cross: half of it, a quarter, then none
-GUARD_PASSES = 3    # a move that turns a face: half of it, a quarter, then none
+ROUND_GROWTH = 0.6  # and one round adds at most this share of them (more: detail the grid
+                    # never saw, nearly everywhere, as on a Mandelbulb, not a tight rounding)
+HALVINGS = 2        # a move that turns a face or makes faces cross: half, a quarter, none
 MIN_TURN_COSINE = 0.2  # a face may turn up to 78 degrees from the face it came from
 
 
@@ -77,7 +79,8 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
         step = _Round(verts, work, surface, threshold, frozen, near)
         if not step.any():
             break
-        if step.faces_after() > budget:
+        grown = step.faces_after()
+        if grown > budget or grown - len(work) > ROUND_GROWTH * len(faces):
             info["stopped_by_growth"] = True
             break
         verts, work, origin = step.apply(origin, info)
@@ -202,12 +205,11 @@ class _Round:
         target[moving] = self._onto_surface(start[moving])
         faces, parent = _split_faces(self.faces, new_id[self.edge_of], start)
         origin = origin[parent]
-        verts, back = _guard(start, target, faces, origin, moving)
-        verts, crossed = _uncross(start, verts, faces, self.near, moving)
+        verts, turned, crossed = _settle(start, target, faces, origin, self.near, moving)
+        info["moves_taken_back"] += turned
         info["moves_undone_for_crossings"] += crossed
         info["edges_split"] += int(len(split_ids))
         info["vertices_moved"] += int(np.any(verts[self.move] != start[self.move], axis=1).sum())
-        info["moves_taken_back"] += back
         return verts, faces, origin
 
     def _onto_surface(self, p):
@@ -260,25 +262,53 @@ def _split_faces(faces, mid, verts) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(out), np.concatenate(parent)
 
 
-def _guard(start, target, faces, origin, moving) -> tuple[np.ndarray, int]:
-    """Vertices moved from `start` toward `target`, as far as no face they touch turns
-    more than acos(MIN_TURN_COSINE) from the plane of the face it came from (`origin`,
-    unit normals of the mesh before refining).  A vertex of a face that would turn makes
-    half its move, then a quarter, then none.  Returns the vertices and how many made
-    no move."""
+def _settle(start, target, faces, origin, near, moving):
+    """Vertices moved from `start` toward `target`, as far as no face turns more than
+    acos(MIN_TURN_COSINE) from the plane of the face it came from (`origin`, unit
+    normals of the mesh before refining) and no face passes through another (of
+    `faces`, or of the unchanged faces `near` them).  The vertices of a face that would
+    make half their move, then a quarter, then none, until no face does: at its start
+    a vertex lies on the face it split, or where it was before this round, so the mesh
+    at the start is that of the round before, which was sound.  Returns the vertices
+    and how many made no move for a turn and for a crossing."""
     share = np.zeros(len(start))  # how much of its move each vertex makes
     share[moving] = 1.0
-    verts = start + share[:, None] * (target - start)
-    for attempt in range(GUARD_PASSES + 1):
-        touched = np.flatnonzero((share[faces] > 0).any(axis=1))
+    every, row = _within_reach(start, target, np.vstack([faces, near]), share > 0, len(faces))
+    given_up = {"turn": 0, "crossing": 0}
+    changed = share > 0  # faces without a changed vertex are as they were when last checked
+    for attempt in itertools.count():
+        verts = start + share[:, None] * (target - start)
+        touched = np.flatnonzero(changed[faces].any(axis=1))
         turned = touched[_turned(verts, faces[touched], origin[touched])]
-        if not len(turned):
-            break
-        undo = np.unique(faces[turned].ravel())
-        undo = undo[share[undo] > 0]
-        share[undo] = 0.5 * share[undo] if attempt < GUARD_PASSES - 1 else 0.0
-        verts[undo] = start[undo] + share[undo, None] * (target[undo] - start[undo])
-    return verts, int(np.count_nonzero(share[moving] == 0))
+        crossing = crossing_faces(verts, every, row[touched])
+        if not len(turned) and not len(crossing):
+            return verts, given_up["turn"], given_up["crossing"]
+        for_turn = np.zeros(len(start), bool)
+        for_turn[faces[turned].ravel()] = True
+        for_crossing = np.zeros(len(start), bool)
+        for_crossing[every[crossing].ravel()] = True
+        undo = (for_turn | for_crossing) & (share > 0)
+        if attempt >= HALVINGS:
+            given_up["turn"] += int(np.count_nonzero(undo & for_turn))
+            given_up["crossing"] += int(np.count_nonzero(undo & ~for_turn))
+        share[undo] = 0.5 * share[undo] if attempt < HALVINGS else 0.0
+        changed = undo
+
+
+def _within_reach(start, target, every, moving, n_band):
+    """The faces of `every` that a moving vertex's faces could meet on the way from start
+    to target (a face's box at any share of its moves lies in the box of its corners'
+    starts and targets), and the row there of each of the first n_band faces (-1: not
+    kept, and then none of its vertices moves)."""
+    low = np.minimum(start, target)[every].min(axis=1)
+    high = np.maximum(start, target)[every].max(axis=1)
+    moves = np.flatnonzero(moving[every].any(axis=1))
+    keep = np.zeros(len(every), bool)
+    if len(moves):
+        size = float(np.quantile((high - low).max(axis=1), 0.9))
+        keep = _near_asked(low, high, moves, 4 * max(size, 1e-300))
+    row = np.cumsum(keep) - 1
+    return every[keep], np.where(keep, row, -1)[:n_band]
 
 
 def _turned(verts, faces, origin) -> np.ndarray:
@@ -292,35 +322,6 @@ def _normals(verts, faces) -> np.ndarray:
 
 def _unit(v) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
-
-
-def _uncross(start, verts, faces, near, moving) -> tuple[np.ndarray, int]:
-    """Vertices that made a face pass through another (of `faces`, or of the unchanged
-    faces `near` them) make half their move, then none, until no face does: a vertex at
-    its start lies on the face it split, or where it was, the mesh before this round,
-    which had no crossing.  Returns the vertices and how many went back."""
-    moved = np.zeros(len(verts), bool)
-    moved[moving] = np.any(verts[moving] != start[moving], axis=1)
-    changed = moved.copy()  # only faces that changed can cross anew
-    every = np.vstack([faces, near])  # the band's faces first: their rows are the same
-    back = 0
-    for attempt in range(CROSSING_PASSES + 1):
-        hit = crossing_faces(verts, every, np.flatnonzero(changed[faces].any(axis=1)))
-        undo = np.unique(every[hit].ravel())
-        undo = undo[moved[undo]]
-        if not len(undo):
-            break
-        if attempt == CROSSING_PASSES:  # still crossing: the whole round's moves go back
-            undo = np.flatnonzero(moved)
-        if attempt < CROSSING_PASSES - 1:  # half the move first, then none
-            verts[undo] = 0.5 * (start[undo] + verts[undo])
-        else:
-            verts[undo] = start[undo]
-            moved[undo] = False
-            back += len(undo)
-        changed[:] = False
-        changed[undo] = True
-    return verts, back
 
 
 def crossing_faces(verts, faces, among) -> np.ndarray:
@@ -346,18 +347,59 @@ def crossing_faces(verts, faces, among) -> np.ndarray:
 
 def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:
     """(face of `among`, other face) pairs whose boxes (low, high) meet.  Each box is
-    entered in every cell of a uniform grid that it overlaps (cells as wide as the median
-    box, so a box is in a few); boxes that meet share a cell, and only boxes in the same
-    cell are compared."""
+    entered in every cell of a uniform grid that it overlaps (cells as wide as nine
+    boxes in ten, so a box is in a few); boxes that meet share a cell, and only boxes
+    in a cell that holds one of `among` are compared."""
     asked = np.zeros(len(low), bool)
     asked[among] = True
-    size = max(float(np.median((high - low).max(axis=1))), 1e-300)
+    extent = (high - low).max(axis=1)
+    scale = float((high.max(axis=0) - low.min(axis=0)).max()) if len(low) else 1.0
+    size = max(float(np.quantile(extent, 0.9)) if len(low) else 0.0, 1e-9 * scale, 1e-300)
     first_cell = np.floor(low / size).astype(np.int64)
     span = np.floor(high / size).astype(np.int64) - first_cell + 1
     count = span.prod(axis=1)
     wide = np.flatnonzero(count > MOST_CELLS)  # rare: paired by their boxes alone
     count[wide] = 0
-    face = np.repeat(np.arange(len(low)), count)
+    count[~_near_asked(low, high, among, 4 * size)] = 0
+    key, face = _cell_entries(first_cell, span, count)
+    first, second = _pairs_in_cells(key, face, asked)
+    meet = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
+    wide_first, wide_second = _pairs_with_wide(low, high, asked, wide)
+    return np.r_[first[meet], wide_first], np.r_[second[meet], wide_second]
+
+
+def _near_asked(low, high, among, coarse) -> np.ndarray:
+    """Faces whose boxes share a cell of a coarse grid with a box of `among` (a cheap
+    first cut: a box no wider than `coarse` touches at most 2 such cells along each axis,
+    so its 8 corner cells are all of them; a wider one is kept)."""
+    low_cell = np.floor(low / coarse).astype(np.int64)
+    high_cell = np.floor(high / coarse).astype(np.int64)
+    origin = low_cell.min(axis=0)
+    extent = high_cell.max(axis=0) - origin + 1
+
+    def packed(c):
+        c = c - origin
+        return (c[:, 0] * extent[1] + c[:, 1]) * extent[2] + c[:, 2]
+
+    span = high_cell[among] - low_cell[among] + 1
+    count = span.prod(axis=1)
+    rows = np.repeat(among, count)
+    rank = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
+    nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
+    cells = low_cell[rows] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)], axis=1)
+    asked_cells = np.unique(packed(cells))
+    near = (high_cell - low_cell > 1).any(axis=1)
+    for corner in np.ndindex(2, 2, 2):
+        pick = np.where(np.array(corner, bool), high_cell, low_cell)
+        near |= np.isin(packed(pick), asked_cells)
+    return near
+
+
+def _cell_entries(first_cell, span, count):
+    """One (cell key, face) entry per cell that each face's box overlaps, sorted by key."""
+    face = np.repeat(np.arange(len(count)), count)
+    if not len(face):
+        return np.zeros(0, np.int64), face
     rank = np.arange(len(face)) - np.repeat(np.cumsum(count) - count, count)
     nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
     cell = first_cell[face] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)], axis=1)
@@ -365,8 +407,19 @@ def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:
     extent = cell.max(axis=0) + 1
     key = (cell[:, 0] * extent[1] + cell[:, 1]) * extent[2] + cell[:, 2]
     order = np.argsort(key, kind="stable")
-    key, face = key[order], face[order]
+    return key[order], face[order]
+
+
+def _pairs_in_cells(key, face, asked):
+    """Every pair of faces entered in one cell, in the cells that hold an asked face."""
+    if not len(key):
+        return face, face
     group_start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    group_size = np.diff(np.r_[group_start, len(key)])
+    wanted = np.add.reduceat(asked[face].astype(np.int64), group_start) > 0
+    entry = np.repeat(wanted, group_size)
+    key, face = key[entry], face[entry]
+    group_start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else group_start[:0]
     group_size = np.diff(np.r_[group_start, len(key)])
     position = np.arange(len(key))
     later = np.repeat(group_start + group_size, group_size) - position - 1  # after it, same cell
@@ -374,15 +427,13 @@ def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:
     second = first + 1 + (np.arange(len(first)) - np.repeat(np.cumsum(later) - later, later))
     first, second = face[first], face[second]
     keep = (asked[first] | asked[second]) & (first != second)
-    first, second = first[keep], second[keep]
-    meet = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
-    wide_first, wide_second = _pairs_with_wide(low, high, asked, wide)
-    return np.r_[first[meet], wide_first], np.r_[second[meet], wide_second]
+    return first[keep], second[keep]
 
 
-def _pairs_with_wide(low, high, asked, wide, chunk=64):
+def _pairs_with_wide(low, high, asked, wide):
     """(wide face, other face) pairs whose boxes meet, one of the two asked about."""
     first, second = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    chunk = max(1, (1 << 22) // max(1, len(low)))  # a chunk's comparisons: 4 M at most
     for start in range(0, len(wide), chunk):
         rows = wide[start:start + chunk]
         meet = np.all((low[rows, None] <= high[None]) & (low[None] <= high[rows, None]), axis=2)

@@ -60,12 +60,38 @@ def test_a_move_that_would_turn_a_face_over_is_shortened_or_taken_back():
     target = start.copy()
     target[0] = [1.6, 0.0, 0.3]  # beyond the rim vertex at (1, 0, 0)
     origin = refine_module._unit(refine_module._normals(start, faces))
-    verts, back = refine_module._guard(start, target, faces, origin, np.array([0]))
+    nothing_near = np.zeros((0, 3), np.int64)
+    verts, turned, crossed = refine_module._settle(start, target, faces, origin, nothing_near,
+                                                   np.array([0]))
     normal = refine_module._unit(refine_module._normals(verts, faces))
     assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
     moved = np.linalg.norm(verts[0] - start[0])
     assert moved < np.linalg.norm(target[0] - start[0])
-    assert back == (1 if moved == 0 else 0)
+    assert (turned, crossed) == ((1, 0) if moved == 0 else (0, 0))
+
+
+def test_settled_moves_leave_no_face_turned_and_none_crossing():
+    """Random pulls on the vertices of a flat grid, some far out of its plane: whatever
+    part of its move each vertex keeps, no face ends past the turn limit and no two
+    faces pass through each other.  (Without checking the last step back, where a
+    vertex's return turns its other faces, 3 of these 400 failed.)"""
+    rng = np.random.default_rng(1)
+    side = 5
+    x, y = np.meshgrid(np.arange(side, dtype=float), np.arange(side, dtype=float), indexing="ij")
+    start = np.stack([x.ravel(), y.ravel(), np.zeros(side * side)], axis=1)
+    index = np.arange(side * side).reshape(side, side)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    faces = np.vstack([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    origin = refine_module._unit(refine_module._normals(start, faces))
+    nothing_near = np.zeros((0, 3), np.int64)
+    for _ in range(400):
+        target = start + rng.normal(scale=1.0, size=start.shape)
+        moving = np.flatnonzero(rng.random(len(start)) < 0.5)
+        verts, _, _ = refine_module._settle(start, target, faces, origin, nothing_near, moving)
+        normal = refine_module._unit(refine_module._normals(verts, faces))
+        assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
+        assert len(refine_module.crossing_faces(verts, faces, np.arange(len(faces)))) == 0
+        assert crossing_pairs(verts, faces, 1.0) == []
 
 
 def test_faces_that_pass_through_each_other_are_found():
