@@ -179,3 +179,28 @@ def test_a_simplified_cluster_mesh_gets_the_whole_mesh_pass(client, tmp_path):
         assert there[key] == here[key], key
     assert there["volume"] == pytest.approx(here["volume"], rel=1e-9)
     assert there["simplified"]["hausdorff_to_sdf_voxels"] <= 0.25
+
+
+def test_a_refined_cluster_mesh_is_refined_whole_as_in_one_process(client, tmp_path):
+    """With --refine the client holds the cluster's bricks whole instead of streaming
+    them, and refines them as one process does: the same faces, bit for bit."""
+    import json
+
+    import trimesh
+
+    from sdfmesh import cli
+
+    out, report = tmp_path / "m.stl", tmp_path / "r.json"
+    code = cli.main(["mesh", str(EXAMPLES / "part.toml"), "-o", str(out), "--resolution", "64",
+                     "--sharp", "--refine", "--dask", client.scheduler.address,
+                     "--report", str(report), "-q"])
+    assert code == 0 and out.exists()
+    there = json.loads(report.read_text())
+    here = sdfmesh.mesh_scene(sdfmesh.load_scene(EXAMPLES / "part.toml"), resolution=64,
+                              sharp=True, refine=True)
+    assert there["streamed_to"] is None and there["refined"]["edges_split"] > 0
+    assert there["refined"] == here.report["refined"]
+    mesh = trimesh.load(out, force="mesh", process=False)
+    assert len(mesh.faces) == len(here.faces)
+    assert there["genus"] == here.check.genus and there["volume"] == pytest.approx(
+        here.check.volume, rel=1e-9)

@@ -129,9 +129,11 @@ def _simplified_note(report: dict) -> str:
 
 def _streamed_output(client, out, args):
     """Where a cluster's mesh streams brick by brick: its file, unless the mesh is
-    simplified; the simplified bricks are small, and held whole they get the last
-    pass over their seams and manifold3d's check, as in one process."""
-    return out if client is not None and args.tolerance is None else None
+    simplified or refined; the simplified bricks are small, and held whole they get the
+    last pass over their seams and manifold3d's check, as in one process; a refined
+    mesh is held whole for its refinement."""
+    held_whole = args.tolerance is not None or args.refine
+    return out if client is not None and not held_whole else None
 
 
 def _number(flag: str, text: str) -> float:
