@@ -241,6 +241,21 @@ def test_compare_says_when_the_mesh_is_not_closed(tmp_path, capsys):
     assert red > 50 and _caption_warning_pixels(Image.open(out), panel_height=72) == 0
 
 
+@pytest.mark.device
+def test_compare_reads_an_exported_stl_as_the_closed_mesh_it_is(tmp_path, capsys):
+    """An STL keeps no shared vertices: each triangle has its own three corners.  Read
+    back, the copies of a corner are one vertex again, so sdfmesh's own STL is closed."""
+    out, report = tmp_path / "c.png", tmp_path / "c.json"
+    common = [EXAMPLES / "menger.toml", "--set", "sdf.level=1", "--resolution", 24]
+    assert run(["mesh", *common, "-o", tmp_path / "m.stl", "-q"], capsys)[0] == 0
+    code, err = run(["compare", *common, "--mesh", tmp_path / "m.stl", "--width", 96,
+                     "--height", 72, "-o", out, "--report", report], capsys)
+    assert code == 0 and "NOT closed" not in err
+    r = json.loads(report.read_text())
+    assert r["mesh"]["closed"] is True and r["mesh"]["boundary_edges"] == 0
+    assert r["mesh"]["genus"] == 5 and r["warnings"] == []
+
+
 def _caption_warning_pixels(image, panel_height) -> int:
     """Red text pixels in the caption under the panels (the depth panel has reds of its own)."""
     rgb = np.asarray(image.convert("RGB")).astype(int)[22 + panel_height:]

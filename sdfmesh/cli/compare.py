@@ -74,4 +74,8 @@ def _load_mesh(path):
         raise UsageError(f"--mesh: cannot read {path} as a mesh ({e})") from None
     if not hasattr(mesh, "faces") or len(mesh.faces) == 0:
         raise UsageError(f"--mesh: {path} has no triangles")
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    # An STL repeats every corner for each of its triangles: the copies of one point are
+    # one vertex (exact copies only, so that nothing is closed that was not).
+    verts, index = np.unique(np.asarray(mesh.vertices, dtype=np.float64), axis=0,
+                             return_inverse=True)
+    return verts, index.reshape(-1)[np.asarray(mesh.faces)]
