@@ -59,7 +59,10 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
     info = {"threshold_voxels": threshold / voxel, "faces_before": int(len(faces)),
             "faces_off": 0, "rounds": 0, "edges_split": 0, "vertices_moved": 0,
             "moves_taken_back": 0, "moves_undone_for_crossings": 0,
-            "stopped_by_growth": False, "edges_still_off": 0, "vertices_still_off": 0}
+            "stopped_by_growth": False, "edges_still_off": 0, "vertices_still_off": 0,
+            # the band's edges, at their midpoints: new vertices sit on edges that were off
+            # (the report's max_vertex_error can rise while the mesh comes nearer)
+            "worst_midpoint_before_voxels": None, "worst_midpoint_after_voxels": None}
     if not len(faces):
         return Refined(verts, faces, info)
     off = _faces_off(verts, faces, surface, threshold)
@@ -77,6 +80,8 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
     budget = int(GROWTH * len(faces)) - len(kept)
     for _ in range(ROUNDS):
         step = _Round(verts, work, surface, threshold, frozen, near)
+        if not info["rounds"]:
+            info["worst_midpoint_before_voxels"] = step.worst / voxel
         if not step.any():
             break
         grown = step.faces_after()
@@ -87,6 +92,7 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
         info["rounds"] += 1
     else:
         step = _Round(verts, work, surface, threshold, frozen, near)
+    info["worst_midpoint_after_voxels"] = step.worst / voxel
     info["edges_still_off"] = int(np.count_nonzero(step.off))  # midpoints over the threshold
     info["vertices_still_off"] = int(len(step.move))
     out = np.vstack([kept, work]).astype(np.int32)
@@ -178,7 +184,9 @@ class _Round:
         self.mid = 0.5 * (verts[a] + verts[b])
         length = np.linalg.norm(verts[a] - verts[b], axis=1)
         frozen_here = np.isin(_rekey(self.edges, n, frozen_n), frozen_keys)
-        self.off = surface.distance(self.mid) > threshold
+        distance = surface.distance(self.mid)
+        self.worst = float(distance.max()) if len(distance) else 0.0
+        self.off = distance > threshold
         self.split = self.off & ~frozen_here & (length > SHORTEST * surface.voxel)
         used = np.unique(faces)
         on_border = np.zeros(n, bool)
@@ -205,7 +213,8 @@ class _Round:
         target[moving] = self._onto_surface(start[moving])
         faces, parent = _split_faces(self.faces, new_id[self.edge_of], start)
         origin = origin[parent]
-        verts, turned, crossed = _settle(start, target, faces, origin, self.near, moving)
+        verts, turned, crossed = _settle(start, target, faces, origin, self.near, moving,
+                                         self.surface)
         info["moves_taken_back"] += turned
         info["moves_undone_for_crossings"] += crossed
         info["edges_split"] += int(len(split_ids))
@@ -262,7 +271,7 @@ def _split_faces(faces, mid, verts) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(out), np.concatenate(parent)
 
 
-def _settle(start, target, faces, origin, near, moving):
+def _settle(start, target, faces, origin, near, moving, surface=None):
     """Vertices moved from `start` toward `target`, as far as no face turns more than
     acos(MIN_TURN_COSINE) from the plane of the face it came from (`origin`, unit
     normals of the mesh before refining) and no face passes through another (of
@@ -270,7 +279,8 @@ def _settle(start, target, faces, origin, near, moving):
     make half their move, then a quarter, then none, until no face does: at its start
     a vertex lies on the face it split, or where it was before this round, so the mesh
     at the start is that of the round before, which was sound.  Returns the vertices
-    and how many made no move for a turn and for a crossing."""
+    and how many made no move for a turn and for a crossing.  With `surface`, a vertex
+    that part of its move would leave farther from f = 0 than its start makes none."""
     share = np.zeros(len(start))  # how much of its move each vertex makes
     share[moving] = 1.0
     every, row = _within_reach(start, target, np.vstack([faces, near]), share > 0, len(faces))
@@ -292,6 +302,11 @@ def _settle(start, target, faces, origin, near, moving):
             given_up["turn"] += int(np.count_nonzero(undo & for_turn))
             given_up["crossing"] += int(np.count_nonzero(undo & ~for_turn))
         share[undo] = 0.5 * share[undo] if attempt < HALVINGS else 0.0
+        if surface is not None:  # a part of a move is no use if it leads away
+            partial = np.flatnonzero(undo & (share > 0))
+            middle = start[partial] + share[partial, None] * (target[partial] - start[partial])
+            away = surface.distance(middle) > surface.distance(start[partial])
+            share[partial[away]] = 0.0
         changed = undo
 
 
