@@ -270,6 +270,8 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         progress.stage("refining")
         with watch.stage("refine"):
             verts, faces, refined = _refine(verts, faces, root, runtime, generated, grid.h)
+        if refined["rounds"] and topology is not None:  # what the checks must count again
+            refined.update(genus_before=topology.genus, components_before=topology.components)
         if refined["rounds"]:
             topology = None  # the certificate speaks of other triangles: the general check runs
         warnings.extend(_refine_warnings(refined))
@@ -290,9 +292,7 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
         mesh_check, finish, volumes = _validate(verts, faces, topology, geometry, plan_.centre,
                                                 check, memory)
         if refined and refined["rounds"]:
-            _check_kept_topology(mesh_check, {**refined, "genus_before": streamed.topology.genus,
-                                              "components_before": streamed.topology.components},
-                                 "refinement")
+            _check_kept_topology(mesh_check, refined, "refinement")
         if simplified is not None:
             _check_kept_topology(mesh_check, simplified)
             simplified.update(_distances_after(root, evaluator, verts, faces, back,
@@ -397,8 +397,8 @@ def _simplify_whole(verts, faces, streamed, tolerance):
 
 def _check_kept_topology(check, changed, by="simplification"):
     """The changed mesh, counted afresh, must have the certified mesh's genus and parts."""
-    for name, before, after in (("genus", changed["genus_before"], check.genus),
-                                ("parts", changed["components_before"], check.components)):
+    for name, before, after in (("genus", changed.get("genus_before"), check.genus),
+                                ("parts", changed.get("components_before"), check.components)):
         if before is not None and before != after:
             check.problems.append(f"{by} changed the {name} from {before} to {after}")
 
@@ -457,9 +457,11 @@ def _bounds(verts, sink):
 def _refine_warnings(info) -> list[str]:
     out = []
     if info["stopped_by_growth"]:
-        out.append(f"refinement stopped after {info['rounds']} rounds: the next would have grown "
-                   "the mesh by more than 60%, or to more than twice its size (detail finer than "
-                   "the grid, nearly everywhere)")
+        rounds = info["rounds"]
+        done = (f"refinement stopped after {rounds} round{'s' if rounds > 1 else ''}: the next"
+                if rounds else "refinement did not start: its first round")
+        out.append(f"{done} would have grown the mesh by more than 60%, or to more than twice "
+                   "its size (detail finer than the grid, nearly everywhere)")
     left = info["edges_still_off"] + info["vertices_still_off"]
     if left:
         out.append(f"refinement left {info['edges_still_off']} edges and "
