@@ -346,8 +346,10 @@ class Comparison:
 
 
 def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camera | None = None,
-                  settings: RenderSettings | None = None) -> Comparison:
-    """Mesh the scene (or take `mesh` = (verts, faces)), render both ways, measure.
+                  settings: RenderSettings | None = None,
+                  mesh_options: dict | None = None) -> Comparison:
+    """Mesh the scene (with mesh_scene's `mesh_options`, e.g. sharp, refine, tolerance;
+    or take `mesh` = (verts, faces)), render both ways, measure.
 
     Distances are reported in scene units and in voxels of the grid that
     `resolution` gives for this scene (for an existing mesh: the voxels it
@@ -362,11 +364,13 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
     voxel = plan(scene, resolution).h
     report: dict = {"resolution": resolution, "voxel_size": voxel}
     if mesh is None:
-        result = mesh_scene(scene, resolution=resolution)
+        result = mesh_scene(scene, resolution=resolution, **(mesh_options or {}))
         verts, faces = result.vertices, result.faces
         report["mesh"] = {k: result.report[k] for k in ("triangles", "manifold", "genus",
                                                         "components", "max_vertex_error",
                                                         "problems")}
+        report["mesh"]["options"] = dict(mesh_options or {})
+        report["mesh"]["warnings"] = list(result.report["warnings"])  # the mesher's own
         report["mesh"]["closed"] = result.report["watertight"]
     else:
         verts, faces = (np.asarray(m) for m in mesh)
@@ -384,7 +388,8 @@ def compare_scene(scene, resolution: int | None = None, mesh=None, camera: Camer
     report["camera"] = {"position": list(camera.position), "target": list(camera.target),
                         "up": list(camera.up), "fov": camera.fov, "width": camera.width,
                         "height": camera.height}
-    report["warnings"] = [w for w in [mesh_warning(report)] if w]
+    report["warnings"] = ([w for w in [mesh_warning(report)] if w]
+                          + report["mesh"].get("warnings", []))
     image = side_by_side([render.rgb, raster.rgb, difference_image(render, raster, voxel)],
                          ["sphere-traced SDF", "mesh: NOT CLOSED" if not report["mesh"].get(
                              "closed", True) else "mesh, rasterized (pyvista)", "depth difference"],

@@ -151,6 +151,33 @@ def test_compare_command_writes_the_picture_and_report(tmp_path, capsys):
     assert "--mesh: no such file" in capsys.readouterr().err
 
 
+@pytest.mark.device
+def test_compare_meshes_with_the_options_it_is_given(tmp_path, capsys):
+    """compare --sharp: the sponge's chamfers are gone from the measured mesh (its
+    Hausdorff falls from over a third of a voxel to hundredths), and the report says how
+    it was meshed; a mesh file with meshing options is refused."""
+    import json
+    from pathlib import Path
+
+    from sdfmesh import cli
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    common = ["compare", str(examples / "menger.toml"), "--set", "sdf.level=1", "--resolution",
+              "40", "--width", "96", "--height", "72"]
+    hausdorff = {}
+    for flags in ([], ["--sharp"]):
+        report = tmp_path / f"c{len(flags)}.json"
+        assert cli.main(common + flags + ["-o", str(tmp_path / "c.png"), "--report",
+                                          str(report)]) == 0
+        r = json.loads(report.read_text())
+        assert r["mesh"]["options"]["sharp"] is bool(flags) and r["mesh"]["genus"] == 5
+        hausdorff[bool(flags)] = r["geometry"]["hausdorff_voxels"]
+    assert hausdorff[False] > 0.3 and hausdorff[True] < 0.05
+    assert cli.main(common + ["--mesh", str(tmp_path / "c.png"), "--sharp", "-o",
+                              str(tmp_path / "d.png")]) == 2
+    assert "--mesh: the file is compared as it is" in capsys.readouterr().err
+
+
 def test_distances_to_a_mesh_with_zero_area_triangles_stay_finite():
     from sdfmesh.geometry import exact_distance_to_mesh
 

@@ -15,6 +15,11 @@ def add_parser(subparsers):
     c.add_argument("scene", help=options.SCENE_HELP)
     c.add_argument("-o", "--output", required=True, help="the side-by-side image (.png)")
     c.add_argument("--mesh", help="an existing mesh file to compare (default: mesh the scene)")
+    c.add_argument("--sharp", action="store_true", help="mesh with --sharp, as `sdfmesh mesh` does")
+    c.add_argument("--refine", action="store_true",
+                   help="mesh with --refine too (with --sharp), as `sdfmesh mesh` does")
+    c.add_argument("--tolerance", metavar="T|Nvox",
+                   help="mesh and simplify within T, as `sdfmesh mesh --tolerance` does")
     options.add_resolution(c, "meshing resolution; distances are reported in its voxels")
     options.add_report(c, "write the measurements as JSON here")
     c.add_argument("--width", type=int, help=f"width of each panel (default {DEFAULT_WIDTH})")
@@ -45,9 +50,13 @@ def run(args) -> int:
             **_view_from_flags(args)}
     camera = make_camera(scene.root, view)
     settings = _settings_from_flags(args, settings_from_table(scene.render))
+    mesh_options = {"sharp": args.sharp, "refine": args.refine, "tolerance": args.tolerance}
+    if args.mesh and (args.sharp or args.refine or args.tolerance):
+        raise UsageError("--mesh: the file is compared as it is; --sharp, --refine and "
+                         "--tolerance are for meshing the scene")
     mesh = _load_mesh(args.mesh) if args.mesh else None
     result = compare_scene(scene, resolution=args.resolution, mesh=mesh, camera=camera,
-                           settings=settings)
+                           settings=settings, mesh_options=mesh_options)
     write_png(out, result.image)
     if args.mesh:
         result.report["mesh"]["file"] = args.mesh
