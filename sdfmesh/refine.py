@@ -225,8 +225,9 @@ class _Round:
         """Projected onto f = 0 (Newton steps along the gradient); a point whose steps did
         not bring it nearer (they can go back and forth across a crease) stays put."""
         q = self.surface.project(p)
-        worse = self.surface.distance(q) >= self.surface.distance(p)
-        q[worse] = p[worse]
+        nearer = self.surface.distance(q) < self.surface.distance(p)  # False where NaN
+        stay = ~(nearer & np.isfinite(q).all(axis=1))
+        q[stay] = p[stay]
         return q
 
 
@@ -305,7 +306,7 @@ def _settle(start, target, faces, origin, near, moving, surface=None):
         if surface is not None:  # a part of a move is no use if it leads away
             partial = np.flatnonzero(undo & (share > 0))
             middle = start[partial] + share[partial, None] * (target[partial] - start[partial])
-            away = surface.distance(middle) > surface.distance(start[partial])
+            away = ~(surface.distance(middle) <= surface.distance(start[partial]))  # or NaN
             share[partial[away]] = 0.0
         changed = undo
 

@@ -169,3 +169,21 @@ def test_refine_without_what_it_needs_is_refused(options, message):
 
     with pytest.raises(UsageError, match=message):
         mesh_scene(n.Sphere(radius=0.5), resolution=16, refine=True, **options)
+
+
+def test_a_projection_that_goes_nowhere_leaves_the_vertex_where_it_was():
+    """Where the SDF gives NaN, or a step that brings a point no nearer, the point stays:
+    no vertex of the refined mesh is ever NaN or farther from the surface than it was."""
+    def sdf(p):
+        out = np.linalg.norm(p, axis=1) - 1.0  # a unit sphere, NaN beyond x = 1.2
+        out[p[:, 0] > 1.2] = np.nan
+        return out
+
+    surface = refine_module._Surface(sdf, 1.0, 0.05)
+    step = refine_module._Round.__new__(refine_module._Round)
+    step.surface = surface
+    p = np.array([[1.02, 0.0, 0.0], [1.21, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    q = step._onto_surface(p.copy())
+    assert np.isfinite(q).all()
+    assert np.linalg.norm(q[0]) == pytest.approx(1.0, abs=1e-9)  # projected
+    np.testing.assert_array_equal(q[1:], p[1:])  # NaN there; no gradient at the centre
