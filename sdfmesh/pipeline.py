@@ -269,11 +269,13 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if refine:
         progress.stage("refining")
         with watch.stage("refine"):
-            verts, faces, refined = _refine(verts, faces, root, runtime, generated, grid.h)
-        if refined["rounds"] and topology is not None:  # what the checks must count again
-            refined.update(genus_before=topology.genus, components_before=topology.components)
-        if refined["rounds"]:
-            topology = None  # the certificate speaks of other triangles: the general check runs
+            before = (topology if topology is not None  # None: specks removed, count afresh
+                      else check_mesh(verts, faces, use_manifold3d=False))
+            verts, faces, refined = _refine(verts, faces, root, runtime, generated, grid.h,
+                                            evaluator if precision == "double" else None)
+        if refined["rounds"]:  # what the checks must count again: the certificate speaks of
+            refined.update(genus_before=before.genus, components_before=before.components)
+            topology = None  # other triangles, so the general check runs
         warnings.extend(_refine_warnings(refined))
     simplified = None
     if tolerance and sink is None:
@@ -403,12 +405,13 @@ def _check_kept_topology(check, changed, by="simplification"):
             check.problems.append(f"{by} changed the {name} from {before} to {after}")
 
 
-def _refine(verts, faces, root, runtime, generated, voxel):
+def _refine(verts, faces, root, runtime, generated, voxel, exact=None):
     """The sharp mesh split where it stands off the surface (sdfmesh/refine.py), with
-    distances from the float64 kernels: the threshold is hundredths of a voxel."""
+    distances from the float64 kernels (`exact`, built here unless given): the threshold
+    is hundredths of a voxel."""
     from .refine import refine
 
-    exact = Evaluator(root, precision="double", runtime=runtime, generated=generated)
+    exact = exact or Evaluator(root, precision="double", runtime=runtime, generated=generated)
     out = refine(verts, faces, exact.points, root.lipschitz(), voxel, REFINE_VOXELS * voxel)
     if not out.info["rounds"]:
         return verts, faces, out.info
@@ -462,14 +465,18 @@ def _refine_warnings(info) -> list[str]:
                 if rounds else "refinement did not start: its first round")
         out.append(f"{done} would have grown the mesh by more than 60%, or to more than twice "
                    "its size (detail finer than the grid, nearly everywhere)")
-    left = info["edges_still_off"] + info["vertices_still_off"]
-    if left:
-        out.append(f"refinement left {info['edges_still_off']} edges and "
-                   f"{info['vertices_still_off']} vertices more than "
-                   f"{info['threshold_voxels']:g} voxel off the surface, where a move would "
-                   "have turned a face over or through another, or where the detail is finer "
-                   "than the grid; a higher --resolution resolves them")
+    left = [_count(info["edges_still_off"], "edge"), _count(info["vertices_still_off"], "vertex")]
+    left = " and ".join(text for text in left if text)
+    if left and info["rounds"]:
+        out.append(f"refinement left {left} more than {info['threshold_voxels']:g} voxel off the "
+                   "surface, where a move would have turned a face over or through another, or "
+                   "where the detail is finer than the grid; a higher --resolution resolves them")
     return out
+
+
+def _count(n: int, noun: str) -> str:
+    plural = "vertices" if noun == "vertex" else noun + "s"
+    return "" if not n else f"{n} {noun if n == 1 else plural}"
 
 
 def _check_refinable(sharp, tolerance, project, stream_to):

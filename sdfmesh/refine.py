@@ -62,7 +62,8 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
             "stopped_by_growth": False, "edges_still_off": 0, "vertices_still_off": 0,
             # the band's edges, at their midpoints: new vertices sit on edges that were off
             # (the report's max_vertex_error can rise while the mesh comes nearer)
-            "worst_midpoint_before_voxels": None, "worst_midpoint_after_voxels": None}
+            "worst_midpoint_before_voxels": None, "worst_midpoint_after_voxels": None,
+            "faces_after": int(len(faces)), "genus_before": None, "components_before": None}
     if not len(faces):
         return Refined(verts, faces, info)
     off = _faces_off(verts, faces, surface, threshold)

@@ -187,3 +187,19 @@ def test_a_projection_that_goes_nowhere_leaves_the_vertex_where_it_was():
     assert np.isfinite(q).all()
     assert np.linalg.norm(q[0]) == pytest.approx(1.0, abs=1e-9)  # projected
     np.testing.assert_array_equal(q[1:], p[1:])  # NaN there; no gradient at the centre
+
+
+@pytest.mark.device
+def test_after_specks_are_removed_refinement_still_keeps_the_parts():
+    """A speck beside the grooved block, dropped by --remove-specks before refining: the
+    parts that refinement must keep are counted on the mesh it was given (one), and the
+    checks find them kept."""
+    node, _ = _grooved_block()
+    speck = n.Translate(n.Sphere(radius=0.8 * plan(node, RESOLUTION).h), offset=(0.0, 0.0, 1.15))
+    result = mesh_scene(n.Union(node, speck), resolution=RESOLUTION, sharp=True, refine=True,
+                        remove_specks=True)
+    refined = result.report["refined"]
+    assert result.report["specks_removed"] == 1 and refined["rounds"] > 0
+    assert (refined["genus_before"], refined["components_before"]) == (0, 1)
+    assert (result.check.genus, result.check.components) == (0, 1)
+    assert not result.check.problems

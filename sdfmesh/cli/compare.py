@@ -83,8 +83,11 @@ def _load_mesh(path):
         raise UsageError(f"--mesh: cannot read {path} as a mesh ({e})") from None
     if not hasattr(mesh, "faces") or len(mesh.faces) == 0:
         raise UsageError(f"--mesh: {path} has no triangles")
-    # An STL repeats every corner for each of its triangles: the copies of one point are
-    # one vertex (exact copies only, so that nothing is closed that was not).
-    verts, index = np.unique(np.asarray(mesh.vertices, dtype=np.float64), axis=0,
-                             return_inverse=True)
-    return verts, index.reshape(-1)[np.asarray(mesh.faces)]
+    verts, faces = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    if Path(path).suffix.lower() == ".stl":
+        # An STL repeats every corner for each of its triangles: the copies of one point
+        # are one vertex (exact copies only, so that nothing is closed that was not).  Other
+        # formats keep their own indexing (two parts touching at a point stay apart).
+        verts, index = np.unique(verts, axis=0, return_inverse=True)
+        faces = index.reshape(-1)[faces]
+    return verts, faces
