@@ -24,6 +24,11 @@ def triangle_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
                      u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], axis=1)
 
 
+def face_cross(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """triangle_cross of every face (F, 3) of a mesh, in float64."""
+    return triangle_cross(*(verts[faces[:, k]].astype(np.float64, copy=False) for k in range(3)))
+
+
 def face_cross_chunks(verts: np.ndarray, faces: np.ndarray, chunk: int = 1 << 20, centre=None):
     """(first face, corners a, cross products) a chunk of faces at a time: the corner
     gathers and cross products of all faces at once would take about 150 bytes per
@@ -73,7 +78,7 @@ def exact_distance_to_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
     points = np.asarray(points, np.float64)
     verts = np.asarray(verts, np.float64)
     faces = np.asarray(faces)
-    cross = triangle_cross(verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]])
+    cross = face_cross(verts, faces)
     flat = np.linalg.norm(cross, axis=1) <= 1e-12 * max(
         1.0, float(np.abs(verts).max(initial=0.0))) ** 2
     best = np.full(len(points), np.inf)

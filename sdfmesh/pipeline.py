@@ -13,7 +13,7 @@ import numpy as np
 from . import bricks, codegen, meshers, stream
 from .errors import NothingToMesh, UsageError, ValidationError
 from .export import write_mesh
-from .geometry import project_vertices, triangle_cross
+from .geometry import face_cross, project_vertices
 from .grid import (GRID_OFFSET, PAD_CELLS, TIE_FRACTION, Grid, float32_sign_errors, plan_grid,
                    resolution_for_feature)
 from .memory import (check_stream_memory, default_memory_budget, estimate_peak_bytes,
@@ -567,18 +567,13 @@ def _clean(streamed, evaluator, grid, speck_volume, remove_specks, project, warn
             topology = None
     flipped = None
     if project:
-        before = _face_normals(verts, faces)
+        before = face_cross(verts, faces)
         verts = project_vertices(evaluator.points, verts, grid.h).astype(np.float32)
-        flipped = int(np.sum(np.einsum("ij,ij->i", before, _face_normals(verts, faces)) <= 0))
+        flipped = int(np.sum(np.einsum("ij,ij->i", before, face_cross(verts, faces)) <= 0))
         if flipped:
             warnings.append(f"projection turned {flipped} triangles over (at sharp edges, where the "
                             "gradient is undefined); the mesh checks below count what that broke")
     return verts, faces, topology, removed, flipped
-
-
-def _face_normals(verts, faces):
-    return triangle_cross(verts[faces[:, 0]].astype(np.float64), verts[faces[:, 1]],
-                          verts[faces[:, 2]])
 
 
 def _thickened(root: Node, thicken, extent: float, resolution: int) -> tuple[Node, float]:

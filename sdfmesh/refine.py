@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import project_to_surface, triangle_cross
+from .geometry import face_cross, project_to_surface, triangle_cross
 
 ROUNDS = 4          # each round halves the edges still off: a voxel edge becomes 1/16 at most
 SHORTEST = 1 / 16   # voxels: edges this short are never split again
@@ -77,7 +77,7 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
     frozen = _boundary_keys(work, len(verts))  # shared with faces outside the band
     # what the band's faces could reach: vertices move a voxel a round at most
     near = _near_band(verts, kept, work, (ROUNDS + 2) * voxel)
-    origin = _unit(_normals(verts, work))  # each face's plane before refining
+    origin = _unit(face_cross(verts, work))  # each face's plane before refining
     budget = int(GROWTH * len(faces)) - len(kept)
     for _ in range(ROUNDS):
         step = _Round(verts, work, surface, threshold, frozen, near)
@@ -145,18 +145,15 @@ def _near_band(verts, kept, band, reach) -> np.ndarray:
         return np.floor(centroid / reach).astype(np.int64)
 
     band_cells = cells(band)
-    shifts = np.array(np.meshgrid(*[(-1, 0, 1)] * 3, indexing="ij")).reshape(3, -1).T
     low = band_cells.min(axis=0) - 1
     size = band_cells.max(axis=0) + 2 - low
-
-    def packed(c):
-        return ((c[:, 0] - low[0]) * size[1] + (c[:, 1] - low[1])) * size[2] + (c[:, 2] - low[2])
-
-    reached = np.unique(np.concatenate([packed(band_cells + shift) for shift in shifts]))
+    shifts = np.array(list(np.ndindex(3, 3, 3))) - 1  # a cell and its 26 neighbours
+    reached = np.unique(np.concatenate([_packed(band_cells + shift, low, size)
+                                        for shift in shifts]))
     kept_cells = cells(kept)
     inside = np.all((kept_cells >= low) & (kept_cells < low + size), axis=1)
     near = np.zeros(len(kept), bool)
-    near[inside] = np.isin(packed(kept_cells[inside]), reached)
+    near[inside] = np.isin(_packed(kept_cells[inside], low, size), reached)
     return kept[near]
 
 
@@ -329,12 +326,8 @@ def _within_reach(start, target, every, moving, n_band):
 
 
 def _turned(verts, faces, origin) -> np.ndarray:
-    normal = _normals(verts, faces)
+    normal = face_cross(verts, faces)
     return np.einsum("ij,ij->i", normal, origin) < MIN_TURN_COSINE * np.linalg.norm(normal, axis=1)
-
-
-def _normals(verts, faces) -> np.ndarray:
-    return triangle_cross(verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]])
 
 
 def _unit(v) -> np.ndarray:
@@ -385,6 +378,24 @@ def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:
     return np.r_[first[meet], wide_first], np.r_[second[meet], wide_second]
 
 
+def _packed(cells, origin, extent) -> np.ndarray:
+    """Integer cells (N, 3) as one number each, in the box of cells from `origin` with
+    `extent` cells along each axis."""
+    c = cells - origin
+    return (c[:, 0] * extent[1] + c[:, 1]) * extent[2] + c[:, 2]
+
+
+def _box_cells(first_cell, span, count):
+    """The cells of each face's box, `count` of them from `first_cell` over `span`
+    (`count` is span's product, or 0 for a face left out): the face of each entry and
+    its cell."""
+    face = np.repeat(np.arange(len(count)), count)
+    rank = np.arange(len(face)) - np.repeat(np.cumsum(count) - count, count)
+    nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
+    return face, first_cell[face] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)],
+                                             axis=1)
+
+
 def _near_asked(low, high, among, coarse) -> np.ndarray:
     """Faces whose boxes share a cell of a coarse grid with a box of `among` (a cheap
     first cut: a box no wider than `coarse` touches at most 2 such cells along each axis,
@@ -393,36 +404,23 @@ def _near_asked(low, high, among, coarse) -> np.ndarray:
     high_cell = np.floor(high / coarse).astype(np.int64)
     origin = low_cell.min(axis=0)
     extent = high_cell.max(axis=0) - origin + 1
-
-    def packed(c):
-        c = c - origin
-        return (c[:, 0] * extent[1] + c[:, 1]) * extent[2] + c[:, 2]
-
     span = high_cell[among] - low_cell[among] + 1
-    count = span.prod(axis=1)
-    rows = np.repeat(among, count)
-    rank = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
-    nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
-    cells = low_cell[rows] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)], axis=1)
-    asked_cells = np.unique(packed(cells))
+    _, cells = _box_cells(low_cell[among], span, span.prod(axis=1))
+    asked_cells = np.unique(_packed(cells, origin, extent))
     near = (high_cell - low_cell > 1).any(axis=1)
     for corner in np.ndindex(2, 2, 2):
         pick = np.where(np.array(corner, bool), high_cell, low_cell)
-        near |= np.isin(packed(pick), asked_cells)
+        near |= np.isin(_packed(pick, origin, extent), asked_cells)
     return near
 
 
 def _cell_entries(first_cell, span, count):
     """One (cell key, face) entry per cell that each face's box overlaps, sorted by key."""
-    face = np.repeat(np.arange(len(count)), count)
+    face, cell = _box_cells(first_cell, span, count)
     if not len(face):
         return np.zeros(0, np.int64), face
-    rank = np.arange(len(face)) - np.repeat(np.cumsum(count) - count, count)
-    nx, ny = np.repeat(span[:, 0], count), np.repeat(span[:, 1], count)
-    cell = first_cell[face] + np.stack([rank % nx, (rank // nx) % ny, rank // (nx * ny)], axis=1)
-    cell -= cell.min(axis=0)
-    extent = cell.max(axis=0) + 1
-    key = (cell[:, 0] * extent[1] + cell[:, 1]) * extent[2] + cell[:, 2]
+    origin = cell.min(axis=0)
+    key = _packed(cell, origin, cell.max(axis=0) - origin + 1)
     order = np.argsort(key, kind="stable")
     return key[order], face[order]
 
@@ -465,16 +463,16 @@ def _edge_through(p, q, x, y, z, size) -> np.ndarray:
     """Whether segment p-q passes properly through triangle x-y-z (signed volumes: p and q
     on either side of its plane, and the segment's line inside its three edges)."""
     tiny = 1e-12 * size ** 3
-    normal = np.cross(y - x, z - x)
+    normal = triangle_cross(x, y, z)
     sp = np.einsum("ij,ij->i", normal, p - x)
     sq = np.einsum("ij,ij->i", normal, q - x)
     result = ((sp > tiny) & (sq < -tiny)) | ((sp < -tiny) & (sq > tiny))
     rows = np.flatnonzero(result)
     p, q, x, y, z = p[rows], q[rows], x[rows], y[rows], z[rows]
     d = q - p
-    s1 = np.einsum("ij,ij->i", np.cross(x - p, y - p), d)
-    s2 = np.einsum("ij,ij->i", np.cross(y - p, z - p), d)
-    s3 = np.einsum("ij,ij->i", np.cross(z - p, x - p), d)
+    s1 = np.einsum("ij,ij->i", triangle_cross(p, x, y), d)
+    s2 = np.einsum("ij,ij->i", triangle_cross(p, y, z), d)
+    s3 = np.einsum("ij,ij->i", triangle_cross(p, z, x), d)
     inside = (((s1 > tiny) & (s2 > tiny) & (s3 > tiny))
               | ((s1 < -tiny) & (s2 < -tiny) & (s3 < -tiny)))
     result[rows] = inside

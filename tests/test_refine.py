@@ -10,7 +10,7 @@ import pytest
 
 from sdfmesh import nodes as n
 from sdfmesh import refine as refine_module
-from sdfmesh.geometry import sample_faces
+from sdfmesh.geometry import face_cross, sample_faces
 from sdfmesh.pipeline import mesh_scene, plan
 from sdfmesh.validate import check_mesh, volume_and_area
 
@@ -45,8 +45,8 @@ def test_every_split_pattern_keeps_the_mesh_closed_and_in_its_planes(seed):
     check = check_mesh(grown.astype(np.float32), out.astype(np.int32), use_manifold3d=False)
     assert check.watertight and check.manifold and check.genus == 0 and check.misoriented_edges == 0
     assert volume_and_area(grown, out)[0] == pytest.approx(volume_and_area(verts, faces)[0])
-    normal = refine_module._unit(refine_module._normals(grown, out))
-    origin = refine_module._unit(refine_module._normals(verts, faces))[parent]
+    normal = refine_module._unit(face_cross(grown, out))
+    origin = refine_module._unit(face_cross(verts, faces))[parent]
     np.testing.assert_allclose(np.einsum("ij,ij->i", normal, origin), 1.0, atol=1e-12)
 
 
@@ -59,11 +59,11 @@ def test_a_move_that_would_turn_a_face_over_is_shortened_or_taken_back():
     faces = np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)])
     target = start.copy()
     target[0] = [1.6, 0.0, 0.3]  # beyond the rim vertex at (1, 0, 0)
-    origin = refine_module._unit(refine_module._normals(start, faces))
+    origin = refine_module._unit(face_cross(start, faces))
     nothing_near = np.zeros((0, 3), np.int64)
     verts, turned, crossed = refine_module._settle(start, target, faces, origin, nothing_near,
                                                    np.array([0]))
-    normal = refine_module._unit(refine_module._normals(verts, faces))
+    normal = refine_module._unit(face_cross(verts, faces))
     assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
     moved = np.linalg.norm(verts[0] - start[0])
     assert moved < np.linalg.norm(target[0] - start[0])
@@ -82,13 +82,13 @@ def test_settled_moves_leave_no_face_turned_and_none_crossing():
     index = np.arange(side * side).reshape(side, side)
     a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
     faces = np.vstack([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
-    origin = refine_module._unit(refine_module._normals(start, faces))
+    origin = refine_module._unit(face_cross(start, faces))
     nothing_near = np.zeros((0, 3), np.int64)
     for _ in range(400):
         target = start + rng.normal(scale=1.0, size=start.shape)
         moving = np.flatnonzero(rng.random(len(start)) < 0.5)
         verts, _, _ = refine_module._settle(start, target, faces, origin, nothing_near, moving)
-        normal = refine_module._unit(refine_module._normals(verts, faces))
+        normal = refine_module._unit(face_cross(verts, faces))
         assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
         assert len(refine_module.crossing_faces(verts, faces, np.arange(len(faces)))) == 0
         assert crossing_pairs(verts, faces, 1.0) == []
