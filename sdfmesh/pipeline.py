@@ -269,13 +269,15 @@ def mesh_scene(scene: Scene | Node, resolution: int | None = None, precision: st
     if refine:
         progress.stage("refining")
         with watch.stage("refine"):
-            before = (topology if topology is not None  # None: specks removed, count afresh
-                      else check_mesh(verts, faces, use_manifold3d=False))
+            given = verts, faces
             verts, faces, refined = _refine(verts, faces, root, runtime, generated, grid.h,
                                             evaluator if precision == "double" else None)
-        if refined["rounds"]:  # what the checks must count again: the certificate speaks of
-            refined.update(genus_before=before.genus, components_before=before.components)
-            topology = None  # other triangles, so the general check runs
+            if refined["rounds"]:  # what the checks must count again (None: specks removed)
+                before = topology if topology is not None else check_mesh(
+                    *given, use_manifold3d=False)
+                refined.update(genus_before=before.genus, components_before=before.components)
+        if refined["rounds"]:
+            topology = None  # the certificate speaks of other triangles: the general check runs
         warnings.extend(_refine_warnings(refined))
     simplified = None
     if tolerance and sink is None:
