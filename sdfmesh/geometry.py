@@ -134,6 +134,12 @@ def sample_faces(verts: np.ndarray, faces: np.ndarray, count: int, seed: int = 0
     return a[pick] + u[:, None] * (b[pick] - a[pick]) + v[:, None] * (c[pick] - a[pick])
 
 
+def gradient(evaluate, points: np.ndarray, eps: float) -> np.ndarray:
+    """(N, 3): the gradient of evaluate at points, by central differences of step eps."""
+    return np.stack([(evaluate(points + eps * e) - evaluate(points - eps * e)) / (2 * eps)
+                     for e in np.eye(3)], axis=1)
+
+
 def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float = 1e-4,
                        max_move: float | None = None) -> np.ndarray:
     """Newton steps p <- p - f(p) grad f / |grad f|^2, onto f = 0 (gradient by central
@@ -141,8 +147,7 @@ def project_to_surface(evaluate, points: np.ndarray, steps: int = 4, eps: float 
     p = points.copy()
     for _ in range(steps):
         f = evaluate(p)
-        grad = np.stack([(evaluate(p + eps * e) - evaluate(p - eps * e)) / (2 * eps)
-                         for e in np.eye(3)], axis=1)
+        grad = gradient(evaluate, p, eps)
         g2 = np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-20)
         p -= (f / g2)[:, None] * grad
         if max_move is not None:

@@ -19,6 +19,16 @@ it changes nothing.  So refining can leave a place as it was, never worse; the
 report counts what it left (a sheet of material thinner than a voxel, which the
 grid never saw, is one such place).
 
+Creases the grid cut off.  Where a vertex's neighbours lie on two sheets whose
+normals are over 30 degrees apart (the tip of a wedge thinner than a voxel,
+which the grid saw as a chamfer), the vertex goes where their tangent planes
+meet, if that point is on f = 0: along the gradient it would land on one sheet
+and fold the faces that reach the other.  A face that a crease point puts onto
+the other sheet turns past the face it came from; it may, if it then lies on
+f = 0 facing as the surface does.  A crease move refused is tried along the
+gradient instead; each round's moves get three tries, each after the others
+were made; no move may flatten a face (zero-area once written in float32).
+
 Only faces near the ones that are off are touched (a band two vertex rings
 wide, whose outer edges are never split), so a flat sponge of millions of faces
 costs one evaluation per face and is given back unchanged.
@@ -31,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import face_cross, project_to_surface, triangle_cross
+from .geometry import face_cross, gradient, project_to_surface, triangle_cross
 
 ROUNDS = 4          # each round halves the edges still off: a voxel edge becomes 1/16 at most
 SHORTEST = 1 / 16   # voxels: edges this short are never split again
@@ -42,6 +52,12 @@ ROUND_GROWTH = 0.6  # and one round adds at most this share of them (more: detai
                     # never saw, nearly everywhere, as on a Mandelbulb, not a tight rounding)
 HALVINGS = 2        # a move that turns a face or makes faces cross: half, a quarter, none
 MIN_TURN_COSINE = 0.2  # a face may turn up to 78 degrees from the face it came from
+CREASE_COSINE = np.cos(np.radians(30.0))  # neighbours' normals this far apart: two sheets
+ON_SHEET_COSINE = 0.9  # a face on f = 0 within 26 degrees of the surface's normal lies on it
+MIN_HEIGHT = 1e-5   # voxels: a moved face lower than this over its longest edge is refused
+CLEARANCE = 1e-4    # voxels: no moved vertex comes nearer than this to a face it is not on
+FOLD_COSINE = -0.99  # neighbours' normals more than 172 degrees apart: folded onto each other
+SETTLE_PASSES = 3   # tries for the moves of a round, each after the others' moves are made
 
 
 @dataclass
@@ -58,7 +74,7 @@ def refine(verts: np.ndarray, faces: np.ndarray, sdf, lipschitz: float, voxel: f
     surface = _Surface(sdf, lipschitz, voxel)
     info = {"threshold_voxels": threshold / voxel, "faces_before": int(len(faces)),
             "faces_off": 0, "rounds": 0, "edges_split": 0, "vertices_moved": 0,
-            "moves_taken_back": 0, "moves_undone_for_crossings": 0,
+            "crease_targets": 0, "moves_taken_back": 0, "moves_undone_for_crossings": 0,
             "stopped_by_growth": False, "edges_still_off": 0, "vertices_still_off": 0,
             # the band's edges, at their midpoints: new vertices sit on edges that were off
             # (the report's max_vertex_error can rise while the mesh comes nearer)
@@ -173,6 +189,7 @@ class _Round:
 
     def __init__(self, verts, faces, surface, threshold, frozen, near):
         self.verts, self.faces, self.surface, self.near = verts, faces, surface, near
+        self.threshold = threshold
         frozen_keys, frozen_n = frozen
         n = len(verts)
         keys = _edge_keys(faces, n)
@@ -206,18 +223,40 @@ class _Round:
         new_id = np.full(len(self.edges), -1, np.int64)
         new_id[split_ids] = n + np.arange(len(split_ids))
         start = np.vstack([self.verts, self.mid[split_ids]])
-        target = start.copy()
         moving = np.concatenate([self.move, n + np.arange(len(split_ids))])
-        target[moving] = self._onto_surface(start[moving])
         faces, parent = _split_faces(self.faces, new_id[self.edge_of], start)
         origin = origin[parent]
-        verts, turned, crossed = _settle(start, target, faces, origin, self.near, moving,
-                                         self.surface)
-        info["moves_taken_back"] += turned
+        target = start.copy()
+        plain = start.copy()
+        target[moving], found, plain[moving] = self._targets(start, faces, moving, info)
+        creased = np.zeros(len(start), bool)  # vertices bound for a crease
+        creased[moving[found]] = True
+        verts, turned, crossed = start, 0, 0
+        for attempt in range(SETTLE_PASSES):  # a move refused can pass once its neighbours moved
+            left = np.linalg.norm(verts[moving] - target[moving], axis=1)
+            short = moving[left > 1e-9 * self.surface.voxel]
+            if not len(short):
+                break
+            verts, turned, crossed = _settle(verts, target, faces, origin, self.near, short,
+                                             self.surface, self.threshold, creased)
+            if attempt == 0:  # refused a crease: along the gradient then
+                stuck = moving[creased[moving] & np.all(verts[moving] == start[moving], axis=1)]
+                target[stuck] = plain[stuck]
+                creased[stuck] = False
+        info["moves_taken_back"] += turned  # refused in the last pass: for good
         info["moves_undone_for_crossings"] += crossed
         info["edges_split"] += int(len(split_ids))
         info["vertices_moved"] += int(np.any(verts[self.move] != start[self.move], axis=1).sum())
         return verts, faces, origin
+
+    def _targets(self, verts, faces, moving, info):
+        """Where each moving vertex goes: onto the crease where two of its neighbours'
+        sheets meet, if there is one, else along the gradient."""
+        plain = self._onto_surface(verts[moving])
+        crease, found = _crease_points(verts, faces, moving, self.surface, self.threshold)
+        target = np.where(found[:, None], crease, plain)
+        info["crease_targets"] += int(np.count_nonzero(found))
+        return target, found, plain
 
     def _onto_surface(self, p):
         """Projected onto f = 0 (Newton steps along the gradient); a point whose steps did
@@ -227,6 +266,76 @@ class _Round:
         stay = ~(nearer & np.isfinite(q).all(axis=1))
         q[stay] = p[stay]
         return q
+
+
+def _crease_points(verts, faces, ids, surface, threshold):
+    """For each vertex of `ids`, the point nearest it where the tangent planes of two of
+    its neighbours meet, if they lie on f = 0 with normals more than 30 degrees apart:
+    the crease of two sheets, such as the tip of a thin wedge that the grid cut off.
+    Projecting along the gradient would put such a vertex on one sheet, folding the
+    faces that reach the other.  Found where that point is on f = 0 (within half the
+    threshold) and within a voxel: (len(ids), 3) points and a mask."""
+    n = len(verts)
+    u, w = _neighbours(faces, ids, n)
+    found = np.zeros(len(ids), bool)
+    points = verts[ids].copy()
+    if not len(u):
+        return points, found
+    near = np.unique(w)
+    on = np.zeros(n, bool)
+    on[near] = surface.distance(verts[near]) < threshold
+    u, w = u[on[w]], w[on[w]]
+    if not len(u):
+        return points, found
+    normal = np.zeros((n, 3))
+    sheet = np.unique(w)
+    normal[sheet] = _unit(gradient(surface.sdf, verts[sheet], 1e-3 * surface.voxel))
+    order = np.lexsort((np.linalg.norm(verts[w] - verts[u], axis=1), u))
+    u, w = u[order], w[order]
+    first = _firsts(u)  # each vertex's nearest neighbour on f = 0
+    one = np.full(n, -1, np.int64)
+    one[u[first]] = w[first]
+    apart = np.einsum("ij,ij->i", normal[w], normal[one[u]]) < CREASE_COSINE
+    u2, w2 = u[apart], w[apart]
+    second = _firsts(u2)  # ... and its nearest on another sheet
+    two = np.full(n, -1, np.int64)
+    two[u2[second]] = w2[second]
+    has = two[ids] >= 0
+    rows = np.flatnonzero(has)
+    at = ids[rows]
+    point = _planes_meet(verts[at], verts[one[at]], normal[one[at]], verts[two[at]],
+                         normal[two[at]])
+    good = ((np.linalg.norm(point - verts[at], axis=1) <= surface.voxel)
+            & (surface.distance(point) < 0.5 * threshold))  # False where NaN
+    points[rows[good]] = point[good]
+    found[rows[good]] = True
+    return points, found
+
+
+def _neighbours(faces, ids, n) -> tuple[np.ndarray, np.ndarray]:
+    """(vertex of ids, its neighbour) pairs: every edge of `faces` at a vertex of ids."""
+    asked = np.zeros(n, bool)
+    asked[ids] = True
+    after = np.roll(faces, -1, axis=1)
+    ring = np.unique(np.r_[(faces * n + after).ravel(), (after * n + faces).ravel()])
+    u, w = ring // n, ring % n
+    keep = asked[u] & (u != w)
+    return u[keep], w[keep]
+
+
+def _firsts(keys) -> np.ndarray:
+    """In sorted keys, where each run of equal keys starts."""
+    return np.r_[True, keys[1:] != keys[:-1]][:len(keys)]
+
+
+def _planes_meet(start, p1, n1, p2, n2):
+    """The point nearest `start` on both planes (p1, unit n1) and (p2, unit n2)."""
+    c = np.einsum("ij,ij->i", n1, n2)
+    e1 = np.einsum("ij,ij->i", n1, p1 - start)
+    e2 = np.einsum("ij,ij->i", n2, p2 - start)
+    det = 1 - c * c  # over 1/4: the normals are more than 30 degrees apart
+    a, b = (e1 - c * e2) / det, (e2 - c * e1) / det
+    return start + a[:, None] * n1 + b[:, None] * n2
 
 
 def _rekey(keys, n_now, n_then):
@@ -270,26 +379,38 @@ def _split_faces(faces, mid, verts) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(out), np.concatenate(parent)
 
 
-def _settle(start, target, faces, origin, near, moving, surface=None):
+def _settle(start, target, faces, origin, near, moving, surface=None, threshold=0.0,
+            creased=None):
     """Vertices moved from `start` toward `target`, as far as no face turns more than
     acos(MIN_TURN_COSINE) from the plane of the face it came from (`origin`, unit
-    normals of the mesh before refining) and no face passes through another (of
-    `faces`, or of the unchanged faces `near` them).  The vertices of a face that would
-    make half their move, then a quarter, then none, until no face does: at its start
+    normals of the mesh before refining; a face of a vertex in `creased` may, if it
+    ends on the surface's sheet, see _on_sheet), no face flattens (_flat) or folds
+    onto a neighbour (_folded), and no face passes through another (of `faces`, or of
+    the unchanged faces `near` them).  The vertices of a face that would make half
+    their move, then a quarter, then none, until no face does: at its start
     a vertex lies on the face it split, or where it was before this round, so the mesh
     at the start is that of the round before, which was sound.  Returns the vertices
     and how many made no move for a turn and for a crossing.  With `surface`, a vertex
     that part of its move would leave farther from f = 0 than its start makes none."""
+    min_height = MIN_HEIGHT * surface.voxel if surface is not None else 0.0
+    clearance = CLEARANCE * surface.voxel if surface is not None else 0.0
     share = np.zeros(len(start))  # how much of its move each vertex makes
     share[moving] = 1.0
     every, row = _within_reach(start, target, np.vstack([faces, near]), share > 0, len(faces))
+    twin = _twins(every)
     given_up = {"turn": 0, "crossing": 0}
     changed = share > 0  # faces without a changed vertex are as they were when last checked
     for attempt in itertools.count():
         verts = start + share[:, None] * (target - start)
         touched = np.flatnonzero(changed[faces].any(axis=1))
-        turned = touched[_turned(verts, faces[touched], origin[touched])]
-        crossing = crossing_faces(verts, every, row[touched])
+        refused = _turned(verts, faces[touched], origin[touched])
+        if creased is not None:  # a crease point may put a face onto the other sheet
+            excused = np.flatnonzero(refused & creased[faces[touched]].any(axis=1))
+            refused[excused] = ~_on_sheet(verts, faces[touched[excused]], surface, threshold)
+        refused |= _flat(verts, faces[touched], min_height) | _folded(verts, every, row[touched],
+                                                                       twin)
+        turned = touched[refused]
+        crossing = crossing_faces(verts, every, row[touched], clearance)
         if not len(turned) and not len(crossing):
             return verts, given_up["turn"], given_up["crossing"]
         for_turn = np.zeros(len(start), bool)
@@ -330,29 +451,109 @@ def _turned(verts, faces, origin) -> np.ndarray:
     return np.einsum("ij,ij->i", normal, origin) < MIN_TURN_COSINE * np.linalg.norm(normal, axis=1)
 
 
+def _on_sheet(verts, faces, surface, threshold) -> np.ndarray:
+    """Faces that lie on f = 0 (corners and centroid within `threshold`) and face as the
+    surface does there (within acos(ON_SHEET_COSINE) of its normal at the centroid).
+    A face that a crease point puts onto the other sheet turns past the face it came
+    from, and is right."""
+    if not len(faces):
+        return np.zeros(0, bool)
+    corners = verts[faces]
+    centroid = corners.mean(axis=1)
+    on = ((surface.distance(centroid) < threshold)
+          & (surface.distance(corners.reshape(-1, 3)) < threshold).reshape(-1, 3).all(axis=1))
+    normal = face_cross(verts, faces)
+    along = _unit(gradient(surface.sdf, centroid, 1e-3 * surface.voxel))
+    lies = (np.einsum("ij,ij->i", normal, along)
+            >= ON_SHEET_COSINE * np.linalg.norm(normal, axis=1))
+    return on & lies  # NaN: not on it
+
+
+def _twins(faces) -> np.ndarray:
+    """(F, 3): the face across edge k (v_k, v_k+1) of each face, or -1 (not in `faces`)."""
+    if not len(faces):
+        return np.zeros((0, 3), np.int64)
+    n = int(faces.max()) + 1
+    after = np.roll(faces, -1, axis=1)
+    key = (faces * n + after).ravel()
+    order = np.argsort(key)
+    ordered = key[order]
+    wanted = (after * n + faces).ravel()
+    at = np.minimum(np.searchsorted(ordered, wanted), len(key) - 1)
+    return np.where(ordered[at] == wanted, order[at] // 3, -1).reshape(-1, 3)
+
+
+def _folded(verts, faces, rows, twin) -> np.ndarray:
+    """Faces (rows of `faces`) folded back onto a neighbour across an edge: their
+    normals more than acos(-FOLD_COSINE) apart, the two nearly on top of each other."""
+    normal = _unit(face_cross(verts, faces[rows]))
+    other = twin[rows]
+    has = other >= 0
+    beside = np.zeros((len(rows), 3, 3))
+    beside[has] = _unit(face_cross(verts, faces[other[has]]))
+    return (has & (np.einsum("rj,rkj->rk", normal, beside) < FOLD_COSINE)).any(axis=1)
+
+
+def _flat(verts, faces, min_height) -> np.ndarray:
+    """Faces no higher than min_height over their longest edge (or of no area at all):
+    vertices that a move put on one line, which would be zero-area triangles once the
+    mesh is written in float32."""
+    corners = verts[faces]
+    longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+    double_area = np.linalg.norm(face_cross(verts, faces), axis=1)
+    rounded = corners.astype(np.float32)  # as the mesh is written, and checked
+    written = np.linalg.norm(triangle_cross(rounded[:, 0], rounded[:, 1], rounded[:, 2]), axis=1)
+    return ~((double_area > min_height * longest) & (written > 0))  # NaN: flat
+
+
 def _unit(v) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
 
 
-def crossing_faces(verts, faces, among) -> np.ndarray:
+def crossing_faces(verts, faces, among, clearance=0.0) -> np.ndarray:
     """The faces of `among` (indices) that pass through another face or that another
     face passes through: an edge properly crossing the other's inside, the two sharing
-    no vertex."""
+    no vertex.  With `clearance`, also a vertex closer than that to the inside of a
+    face it is not a corner of: faces that touch there would cross once the mesh is
+    rounded to float32."""
     if not len(among):
         return among
     x, y, z = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
     low, high = np.minimum(np.minimum(x, y), z), np.maximum(np.maximum(x, y), z)
-    first, second = _meeting_boxes(low, high, among)
+    first, second = _meeting_boxes(low - clearance, high + clearance, among)
     size = float((high - low).max())  # volumes under 1e-12 size^3 count as zero
     hit = np.zeros(len(first), bool)
-    for one, other in ((first, second), (second, first)):
-        for k in range(3):
-            a, b = faces[one, k], faces[one, (k + 1) % 3]
+    # as held and as written: faces that only graze in float64 can cross in float32
+    for at in (verts, verts.astype(np.float32).astype(np.float64)):
+        for one, other in ((first, second), (second, first)):
             tri = faces[other]
-            hit |= _edge_through(verts[a], verts[b], verts[tri[:, 0]], verts[tri[:, 1]],
-                                 verts[tri[:, 2]], size) & ~(
-                (tri == a[:, None]).any(axis=1) | (tri == b[:, None]).any(axis=1))
+            corners = at[tri[:, 0]], at[tri[:, 1]], at[tri[:, 2]]
+            for k in range(3):
+                a, b = faces[one, k], faces[one, (k + 1) % 3]
+                shares_a = (tri == a[:, None]).any(axis=1)
+                shares_b = (tri == b[:, None]).any(axis=1)
+                hit |= _edge_through(at[a], at[b], *corners, size) & ~(shares_a | shares_b)
+                if clearance > 0:
+                    hit |= _touching(at[a], *corners, clearance, size) & ~shares_a
     return np.unique(np.concatenate([first[hit], second[hit]]))
+
+
+def _touching(p, x, y, z, clearance, size) -> np.ndarray:
+    """Whether point p lies closer than `clearance` to triangle x-y-z's plane, over its
+    inside (its projection strictly within the three edges)."""
+    tiny = 1e-12 * size ** 3
+    normal = triangle_cross(x, y, z)
+    length = np.linalg.norm(normal, axis=1)
+    height = np.einsum("ij,ij->i", normal, p - x)
+    result = np.abs(height) < clearance * length
+    rows = np.flatnonzero(result)
+    p, x, y, z, normal = p[rows], x[rows], y[rows], z[rows], normal[rows]
+    s1 = np.einsum("ij,ij->i", triangle_cross(p, x, y), normal)
+    s2 = np.einsum("ij,ij->i", triangle_cross(p, y, z), normal)
+    s3 = np.einsum("ij,ij->i", triangle_cross(p, z, x), normal)
+    result[rows] = (((s1 > tiny) & (s2 > tiny) & (s3 > tiny))
+                    | ((s1 < -tiny) & (s2 < -tiny) & (s3 < -tiny)))
+    return result
 
 
 def _meeting_boxes(low, high, among) -> tuple[np.ndarray, np.ndarray]:

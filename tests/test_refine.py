@@ -112,6 +112,136 @@ def test_faces_that_pass_through_each_other_are_found():
                                             np.array([0, 1]))) == 0
 
 
+def _edge_ending_on_a_face(seed):
+    """Triangle 0, and triangle 1 whose edge (3, 4) starts at triangle 0's centroid (on
+    its plane, as near as float64 gets) and leaves along its normal."""
+    rng = np.random.default_rng(seed)
+    face = rng.random((3, 3)) + [0.3, 0.7, 0.1]
+    normal = refine_module._unit(face_cross(face, np.array([[0, 1, 2]])))[0]
+    start = face.mean(axis=0)
+    end = start + 0.5 * normal
+    verts = np.vstack([face, start, end, end + [0.3, 0.0, 0.1]])
+    return verts, np.array([[0, 1, 2], [3, 4, 5]])
+
+
+def test_faces_that_touch_or_cross_once_written_in_float32_are_found():
+    """An edge that ends on another face's inside only touches it in float64; rounded
+    to float32, as the mesh is written, it passes through for about half of such
+    pairs.  Those are found with no clearance asked (the float32 pass), and every one
+    of them with a clearance (the touching test)."""
+    crosses_in_float32 = []
+    for seed in range(40):
+        verts, faces = _edge_ending_on_a_face(seed)
+        rounded = verts.astype(np.float32).astype(np.float64)
+        corners = [rounded[[k]] for k in range(3)]
+        if refine_module._edge_through(rounded[[3]], rounded[[4]], *corners, 2.0)[0]:
+            crosses_in_float32.append(seed)
+            assert len(refine_module.crossing_faces(verts, faces, np.array([0]))) == 2
+        assert len(refine_module.crossing_faces(verts, faces, np.array([0]), 1e-6)) == 2
+    assert 5 < len(crosses_in_float32) < 35  # the premise: rounding decides, either way
+
+
+def test_a_move_that_would_leave_a_face_of_no_area_is_refused():
+    """The centre of a fan pulled exactly onto the chord of two rim vertices: its face
+    there would have no area (a zero-area triangle in the written mesh), though it
+    neither turns nor crosses; the move is taken back or shortened."""
+    rim = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    start = np.vstack([[0.0, 0.0, 0.0], rim])
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % 4] for i in range(4)])
+    target = start.copy()
+    target[0] = [0.5, 0.5, 0.0]  # on the chord from (1, 0, 0) to (0, 1, 0)
+    origin = refine_module._unit(face_cross(start, faces))
+    verts, turned, _ = refine_module._settle(start, target, faces, origin,
+                                             np.zeros((0, 3), np.int64), np.array([0]))
+    areas = np.linalg.norm(face_cross(verts.astype(np.float32), faces), axis=1)
+    assert areas.min() > 0
+    assert np.linalg.norm(verts[0] - target[0]) > 0.1
+    assert turned == (1 if np.all(verts[0] == start[0]) else 0)
+
+
+def test_two_faces_folded_onto_each_other_are_refused():
+    """Two faces on a ridge, their far corners 100 degrees apart round it, pulled toward
+    each other: each turns only 48 degrees from its plane (within the turn limit), but
+    they would meet at 4 degrees, folded onto each other.  The moves stop short (without
+    the fold check they are made in full)."""
+    def around(degrees):
+        return [np.cos(np.radians(degrees)), np.sin(np.radians(degrees)), 0.5]
+
+    start = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], around(0.0), around(100.0)])
+    faces = np.array([[0, 1, 2], [1, 0, 3]])
+    target = start.copy()
+    target[2], target[3] = around(48.0), around(52.0)
+    origin = refine_module._unit(face_cross(start, faces))
+    verts, _, _ = refine_module._settle(start, target, faces, origin,
+                                        np.zeros((0, 3), np.int64), np.array([2, 3]))
+    normal = refine_module._unit(face_cross(verts, faces))
+    assert normal[0] @ normal[1] >= refine_module.FOLD_COSINE
+    assert np.einsum("ij,ij->i", normal, origin).min() >= refine_module.MIN_TURN_COSINE
+    assert np.linalg.norm(verts[[2, 3]] - target[[2, 3]], axis=1).max() > 0.01
+
+
+WEDGE = np.radians(30.0)  # the wedge's angle at its tip
+TIP = 0.3                 # the tip's line: x = TIP, y = -0.5, along z
+WEDGE_VOXEL = 0.05
+
+
+def _wedge():
+    """A block cut by a plane that meets its bottom face at 30 degrees along x = TIP."""
+    normal = (np.sin(WEDGE), np.cos(WEDGE), 0.0)
+    offset = np.sin(WEDGE) * TIP - 0.5 * np.cos(WEDGE)
+    return n.Intersection(n.Box(size=(2.0, 1.0, 1.0)), n.Plane(normal=normal, offset=offset))
+
+
+def _chamfered_wedge(on_bottom, on_top, rows=20):
+    """The wedge's prism with its tip cut off, on_bottom back along the bottom face and
+    on_top back up the sloped one (every vertex on the surface): a closed mesh."""
+    up_slope = np.array([-np.cos(WEDGE), np.sin(WEDGE)])
+    tip = np.array([TIP, -0.5])
+    section = np.array([[-1.0, -0.5], tip - [on_bottom, 0.0], tip + on_top * up_slope,
+                        tip + (TIP + 1.0) / np.cos(WEDGE) * up_slope])
+    k = len(section)
+    verts = [[x, y, z] for z in np.linspace(-0.5, 0.5, rows + 1) for x, y in section]
+    verts += [[*section.mean(axis=0), -0.5], [*section.mean(axis=0), 0.5]]
+    faces = []
+    for r in range(rows):
+        for i in range(k):
+            a, b = r * k + i, r * k + (i + 1) % k
+            faces += [[a, b, b + k], [a, b + k, a + k]]
+    for i in range(k):
+        faces += [[len(verts) - 2, (i + 1) % k, i], [len(verts) - 1, rows * k + i, rows * k + (i + 1) % k]]
+    return np.array(verts), np.array(faces)
+
+
+@pytest.mark.parametrize("on_bottom, on_top", [(0.2, 1.0), (1.0, 0.2)])
+def test_a_wedge_tip_cut_off_comes_back_on_its_crease(monkeypatch, on_bottom, on_top):
+    """A planted chamfer across a 30-degree wedge's tip, as the grid leaves where the
+    wedge is thinner than a voxel.  Refining puts vertices back on the tip's line (its
+    distance from the exact line, not from the SDF); without crease points the chords'
+    midpoints go onto one face each and the tip stays cut off."""
+    node = _wedge()
+    from sdfmesh.sampling import Evaluator
+
+    sdf = Evaluator(node, precision="double").points
+    verts, faces = _chamfered_wedge(on_bottom * WEDGE_VOXEL, on_top * WEDGE_VOXEL)
+    assert np.abs(sdf(verts)).max() < 1e-12  # every planted corner on the surface
+    line = np.stack([np.full(200, TIP), np.full(200, -0.5), np.linspace(-0.45, 0.45, 200)], 1)
+    from sdfmesh.geometry import exact_distance_to_mesh
+
+    def tip_error(mesh):
+        return exact_distance_to_mesh(line, mesh.vertices, mesh.faces).max() / WEDGE_VOXEL
+
+    refine = refine_module.refine
+    refined = refine(verts, faces, sdf, node.lipschitz(), WEDGE_VOXEL, 0.02 * WEDGE_VOXEL)
+    assert refined.info["crease_targets"] > 0
+    assert tip_error(refined) < 0.01
+    check = check_mesh(refined.vertices.astype(np.float32), refined.faces, use_manifold3d=False)
+    assert check.watertight and check.manifold and check.genus == 0 and not check.problems
+    assert crossing_pairs(refined.vertices, refined.faces, WEDGE_VOXEL) == []
+    monkeypatch.setattr(refine_module, "CREASE_COSINE", -2.0)  # no two normals so far apart
+    assert tip_error(refine(verts, faces, sdf, node.lipschitz(), WEDGE_VOXEL,
+                            0.02 * WEDGE_VOXEL)) > 0.15
+
+
 def _grooved_block():
     """A block with a ring groove of 1.5 voxels' radius across its top: chords between
     one vertex per cell stand well off so tight a tube."""
