@@ -513,9 +513,8 @@ def _unit(v) -> np.ndarray:
 def crossing_faces(verts, faces, among, clearance=0.0) -> np.ndarray:
     """The faces of `among` (indices) that pass through another face or that another
     face passes through: an edge properly crossing the other's inside, the two sharing
-    no vertex.  With `clearance`, also a vertex closer than that to the inside of a
-    face it is not a corner of: faces that touch there would cross once the mesh is
-    rounded to float32."""
+    no vertex, judged on the vertices as written (float32).  With `clearance`, also a
+    vertex closer than that to the inside of a face it is not a corner of."""
     if not len(among):
         return among
     x, y, z = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
@@ -523,31 +522,33 @@ def crossing_faces(verts, faces, among, clearance=0.0) -> np.ndarray:
     first, second = _meeting_boxes(low - clearance, high + clearance, among)
     size = float((high - low).max())  # volumes under 1e-12 size^3 count as zero
     hit = np.zeros(len(first), bool)
-    # as held and as written: faces that only graze in float64 can cross in float32
-    for at in (verts, verts.astype(np.float32).astype(np.float64)):
-        for one, other in ((first, second), (second, first)):
-            tri = faces[other]
-            corners = at[tri[:, 0]], at[tri[:, 1]], at[tri[:, 2]]
-            for k in range(3):
-                a, b = faces[one, k], faces[one, (k + 1) % 3]
-                shares_a = (tri == a[:, None]).any(axis=1)
-                shares_b = (tri == b[:, None]).any(axis=1)
-                hit |= _edge_through(at[a], at[b], *corners, size) & ~(shares_a | shares_b)
-                if clearance > 0:
-                    hit |= _touching(at[a], *corners, clearance, size) & ~shares_a
+    # As written (float32): faces that only graze as held can cross once rounded, and
+    # faces that cross by less than the rounding are, as written, apart.
+    at = verts.astype(np.float32).astype(np.float64)
+    for one, other in ((first, second), (second, first)):
+        tri = faces[other]
+        corners = at[tri[:, 0]], at[tri[:, 1]], at[tri[:, 2]]
+        normal = triangle_cross(*corners)
+        for k in range(3):
+            a, b = faces[one, k], faces[one, (k + 1) % 3]
+            shares_a = (tri == a[:, None]).any(axis=1)
+            apart = ~(shares_a | (tri == b[:, None]).any(axis=1))
+            hit |= _edge_through(at[a], at[b], *corners, normal, size) & apart
+            if clearance > 0:
+                hit |= _touching(at[a], corners[0], normal, corners, clearance, size) & ~shares_a
     return np.unique(np.concatenate([first[hit], second[hit]]))
 
 
-def _touching(p, x, y, z, clearance, size) -> np.ndarray:
-    """Whether point p lies closer than `clearance` to triangle x-y-z's plane, over its
-    inside (its projection strictly within the three edges)."""
+def _touching(p, x, normal, corners, clearance, size) -> np.ndarray:
+    """Whether point p lies closer than `clearance` to the plane of the triangle with
+    `corners` (x its first, `normal` its cross product), over its inside (its
+    projection strictly within the three edges)."""
     tiny = 1e-12 * size ** 3
-    normal = triangle_cross(x, y, z)
-    length = np.linalg.norm(normal, axis=1)
     height = np.einsum("ij,ij->i", normal, p - x)
-    result = np.abs(height) < clearance * length
+    result = np.abs(height) < clearance * np.linalg.norm(normal, axis=1)
     rows = np.flatnonzero(result)
-    p, x, y, z, normal = p[rows], x[rows], y[rows], z[rows], normal[rows]
+    p, normal = p[rows], normal[rows]
+    x, y, z = (c[rows] for c in corners)
     s1 = np.einsum("ij,ij->i", triangle_cross(p, x, y), normal)
     s2 = np.einsum("ij,ij->i", triangle_cross(p, y, z), normal)
     s3 = np.einsum("ij,ij->i", triangle_cross(p, z, x), normal)
@@ -660,11 +661,11 @@ def _pairs_with_wide(low, high, asked, wide):
     return np.concatenate(first), np.concatenate(second)
 
 
-def _edge_through(p, q, x, y, z, size) -> np.ndarray:
-    """Whether segment p-q passes properly through triangle x-y-z (signed volumes: p and q
-    on either side of its plane, and the segment's line inside its three edges)."""
+def _edge_through(p, q, x, y, z, normal, size) -> np.ndarray:
+    """Whether segment p-q passes properly through triangle x-y-z (its cross product
+    `normal`): signed volumes, p and q on either side of its plane, and the segment's
+    line inside its three edges."""
     tiny = 1e-12 * size ** 3
-    normal = triangle_cross(x, y, z)
     sp = np.einsum("ij,ij->i", normal, p - x)
     sq = np.einsum("ij,ij->i", normal, q - x)
     result = ((sp > tiny) & (sq < -tiny)) | ((sp < -tiny) & (sq > tiny))

@@ -134,7 +134,8 @@ def test_faces_that_touch_or_cross_once_written_in_float32_are_found():
         verts, faces = _edge_ending_on_a_face(seed)
         rounded = verts.astype(np.float32).astype(np.float64)
         corners = [rounded[[k]] for k in range(3)]
-        if refine_module._edge_through(rounded[[3]], rounded[[4]], *corners, 2.0)[0]:
+        normal = face_cross(rounded, faces[:1])
+        if refine_module._edge_through(rounded[[3]], rounded[[4]], *corners, normal, 2.0)[0]:
             crosses_in_float32.append(seed)
             assert len(refine_module.crossing_faces(verts, faces, np.array([0]))) == 2
         assert len(refine_module.crossing_faces(verts, faces, np.array([0]), 1e-6)) == 2
