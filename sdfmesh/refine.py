@@ -231,23 +231,30 @@ class _Round:
         target[moving], found, plain[moving] = self._targets(start, faces, moving, info)
         creased = np.zeros(len(start), bool)  # vertices bound for a crease
         creased[moving[found]] = True
+        verts, turned, crossed = self._tries(start, target, plain, creased, faces, origin,
+                                             moving)
+        info["moves_taken_back"] += turned  # refused in the last try: for good
+        info["moves_undone_for_crossings"] += crossed
+        info["edges_split"] += int(len(split_ids))
+        info["vertices_moved"] += int(np.any(verts[self.move] != start[self.move], axis=1).sum())
+        return verts, faces, origin
+
+    def _tries(self, start, target, plain, creased, faces, origin, moving):
+        """The moves settled up to SETTLE_PASSES times, each try after the others' moves
+        are made; a crease point refused in the first goes along the gradient after it."""
         verts, turned, crossed = start, 0, 0
-        for attempt in range(SETTLE_PASSES):  # a move refused can pass once its neighbours moved
+        for attempt in range(SETTLE_PASSES):
             left = np.linalg.norm(verts[moving] - target[moving], axis=1)
             short = moving[left > 1e-9 * self.surface.voxel]
             if not len(short):
                 break
             verts, turned, crossed = _settle(verts, target, faces, origin, self.near, short,
                                              self.surface, self.threshold, creased)
-            if attempt == 0:  # refused a crease: along the gradient then
+            if attempt == 0:
                 stuck = moving[creased[moving] & np.all(verts[moving] == start[moving], axis=1)]
                 target[stuck] = plain[stuck]
                 creased[stuck] = False
-        info["moves_taken_back"] += turned  # refused in the last pass: for good
-        info["moves_undone_for_crossings"] += crossed
-        info["edges_split"] += int(len(split_ids))
-        info["vertices_moved"] += int(np.any(verts[self.move] != start[self.move], axis=1).sum())
-        return verts, faces, origin
+        return verts, turned, crossed
 
     def _targets(self, verts, faces, moving, info):
         """Where each moving vertex goes: onto the crease where two of its neighbours'
