@@ -472,8 +472,8 @@ def _refine_warnings(info) -> list[str]:
     if left and info["rounds"]:
         out.append(f"refinement left {left} more than {info['threshold_voxels']:g} voxel off the "
                    "surface, where a move would have turned or folded a face or passed it "
-                   "through another, or "
-                   "where the detail is finer than the grid; a higher --resolution resolves them")
+                   "through another, or where the detail is finer than the grid; a higher "
+                   "--resolution resolves them")
     return out
 
 

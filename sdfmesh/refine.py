@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import face_cross, gradient, project_to_surface, triangle_cross
+from .simplify import FOLD_DOT, _twins
 
 ROUNDS = 4          # each round halves the edges still off: a voxel edge becomes 1/16 at most
 SHORTEST = 1 / 16   # voxels: edges this short are never split again
@@ -56,7 +57,7 @@ CREASE_COSINE = np.cos(np.radians(30.0))  # neighbours' normals this far apart: 
 ON_SHEET_COSINE = 0.9  # a face on f = 0 within 26 degrees of the surface's normal lies on it
 MIN_HEIGHT = 1e-5   # voxels: a moved face lower than this over its longest edge is refused
 CLEARANCE = 1e-4    # voxels: no moved vertex comes nearer than this to a face it is not on
-FOLD_COSINE = -0.99  # neighbours' normals more than 172 degrees apart: folded onto each other
+FOLD_COSINE = FOLD_DOT  # neighbours' normals more than 172 degrees apart: folded (as simplify)
 SETTLE_PASSES = 3   # tries for the moves of a round, each after the others' moves are made
 
 
@@ -404,18 +405,20 @@ def _settle(start, target, faces, origin, near, moving, surface=None, threshold=
     share = np.zeros(len(start))  # how much of its move each vertex makes
     share[moving] = 1.0
     every, row = _within_reach(start, target, np.vstack([faces, near]), share > 0, len(faces))
-    twin = _twins(every)
+    twin = _twins(every, len(start))  # the half-edge across each, -1 outside `every`
     given_up = {"turn": 0, "crossing": 0}
     changed = share > 0  # faces without a changed vertex are as they were when last checked
     for attempt in itertools.count():
         verts = start + share[:, None] * (target - start)
         touched = np.flatnonzero(changed[faces].any(axis=1))
-        refused = _turned(verts, faces[touched], origin[touched])
+        normal = face_cross(verts, faces[touched])
+        refused = _turned(normal, origin[touched])
         if creased is not None:  # a crease point may put a face onto the other sheet
             excused = np.flatnonzero(refused & creased[faces[touched]].any(axis=1))
-            refused[excused] = ~_on_sheet(verts, faces[touched[excused]], surface, threshold)
-        refused |= _flat(verts, faces[touched], min_height) | _folded(verts, every, row[touched],
-                                                                       twin)
+            refused[excused] = ~_on_sheet(verts, faces[touched[excused]], normal[excused],
+                                          surface, threshold)
+        refused |= (_flat(verts, faces[touched], normal, min_height)
+                    | _folded(verts, every, row[touched], normal, twin))
         turned = touched[refused]
         crossing = crossing_faces(verts, every, row[touched], clearance)
         if not len(turned) and not len(crossing):
@@ -453,12 +456,12 @@ def _within_reach(start, target, every, moving, n_band):
     return every[keep], np.where(keep, row, -1)[:n_band]
 
 
-def _turned(verts, faces, origin) -> np.ndarray:
-    normal = face_cross(verts, faces)
+def _turned(normal, origin) -> np.ndarray:
+    """Faces (their cross products) turned past the limit from their origin's plane."""
     return np.einsum("ij,ij->i", normal, origin) < MIN_TURN_COSINE * np.linalg.norm(normal, axis=1)
 
 
-def _on_sheet(verts, faces, surface, threshold) -> np.ndarray:
+def _on_sheet(verts, faces, normal, surface, threshold) -> np.ndarray:
     """Faces that lie on f = 0 (corners and centroid within `threshold`) and face as the
     surface does there (within acos(ON_SHEET_COSINE) of its normal at the centroid).
     A face that a crease point puts onto the other sheet turns past the face it came
@@ -469,45 +472,30 @@ def _on_sheet(verts, faces, surface, threshold) -> np.ndarray:
     centroid = corners.mean(axis=1)
     on = ((surface.distance(centroid) < threshold)
           & (surface.distance(corners.reshape(-1, 3)) < threshold).reshape(-1, 3).all(axis=1))
-    normal = face_cross(verts, faces)
     along = _unit(gradient(surface.sdf, centroid, 1e-3 * surface.voxel))
     lies = (np.einsum("ij,ij->i", normal, along)
             >= ON_SHEET_COSINE * np.linalg.norm(normal, axis=1))
     return on & lies  # NaN: not on it
 
 
-def _twins(faces) -> np.ndarray:
-    """(F, 3): the face across edge k (v_k, v_k+1) of each face, or -1 (not in `faces`)."""
-    if not len(faces):
-        return np.zeros((0, 3), np.int64)
-    n = int(faces.max()) + 1
-    after = np.roll(faces, -1, axis=1)
-    key = (faces * n + after).ravel()
-    order = np.argsort(key)
-    ordered = key[order]
-    wanted = (after * n + faces).ravel()
-    at = np.minimum(np.searchsorted(ordered, wanted), len(key) - 1)
-    return np.where(ordered[at] == wanted, order[at] // 3, -1).reshape(-1, 3)
-
-
-def _folded(verts, faces, rows, twin) -> np.ndarray:
-    """Faces (rows of `faces`) folded back onto a neighbour across an edge: their
+def _folded(verts, faces, rows, normal, twin) -> np.ndarray:
+    """Faces (rows of `faces`, their cross products `normal`) folded back onto a
+    neighbour across an edge (twin: simplify's half-edge twins of `faces`): unit
     normals more than acos(-FOLD_COSINE) apart, the two nearly on top of each other."""
-    normal = _unit(face_cross(verts, faces[rows]))
-    other = twin[rows]
-    has = other >= 0
+    across = twin.reshape(-1, 3)[rows]
+    has = across >= 0
     beside = np.zeros((len(rows), 3, 3))
-    beside[has] = _unit(face_cross(verts, faces[other[has]]))
-    return (has & (np.einsum("rj,rkj->rk", normal, beside) < FOLD_COSINE)).any(axis=1)
+    beside[has] = _unit(face_cross(verts, faces[across[has] // 3]))
+    return (has & (np.einsum("rj,rkj->rk", _unit(normal), beside) < FOLD_COSINE)).any(axis=1)
 
 
-def _flat(verts, faces, min_height) -> np.ndarray:
+def _flat(verts, faces, normal, min_height) -> np.ndarray:
     """Faces no higher than min_height over their longest edge (or of no area at all):
     vertices that a move put on one line, which would be zero-area triangles once the
     mesh is written in float32."""
     corners = verts[faces]
     longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
-    double_area = np.linalg.norm(face_cross(verts, faces), axis=1)
+    double_area = np.linalg.norm(normal, axis=1)
     rounded = corners.astype(np.float32)  # as the mesh is written, and checked
     written = np.linalg.norm(triangle_cross(rounded[:, 0], rounded[:, 1], rounded[:, 2]), axis=1)
     return ~((double_area > min_height * longest) & (written > 0))  # NaN: flat

@@ -10,8 +10,9 @@ import pytest
 
 from sdfmesh import nodes as n
 from sdfmesh import refine as refine_module
-from sdfmesh.geometry import face_cross, sample_faces
+from sdfmesh.geometry import exact_distance_to_mesh, face_cross, sample_faces
 from sdfmesh.pipeline import mesh_scene, plan
+from sdfmesh.sampling import Evaluator
 from sdfmesh.validate import check_mesh, volume_and_area
 
 from truth import crossing_pairs
@@ -220,13 +221,10 @@ def test_a_wedge_tip_cut_off_comes_back_on_its_crease(monkeypatch, on_bottom, on
     distance from the exact line, not from the SDF); without crease points the chords'
     midpoints go onto one face each and the tip stays cut off."""
     node = _wedge()
-    from sdfmesh.sampling import Evaluator
-
     sdf = Evaluator(node, precision="double").points
     verts, faces = _chamfered_wedge(on_bottom * WEDGE_VOXEL, on_top * WEDGE_VOXEL)
     assert np.abs(sdf(verts)).max() < 1e-12  # every planted corner on the surface
     line = np.stack([np.full(200, TIP), np.full(200, -0.5), np.linspace(-0.45, 0.45, 200)], 1)
-    from sdfmesh.geometry import exact_distance_to_mesh
 
     def tip_error(mesh):
         return exact_distance_to_mesh(line, mesh.vertices, mesh.faces).max() / WEDGE_VOXEL
